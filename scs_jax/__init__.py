@@ -1,0 +1,1 @@
+"""scs_jax: batch fault diagnosis by Stochastic Constraint Suspension (Rossi 2012), in JAX."""
