@@ -1,0 +1,127 @@
+"""Node consistency tests: small swappable objects with one interface.
+
+    reject, statistic = test(values, variances, valid)
+
+for one node (batch with vmap). A test's parameter (P(FA) or a threshold) is a scalar
+or one entry per node; the engine evaluates `threshold(dof)` once per call for every
+dof a node can have, then compares inside its kernels, so inverse-CDF work is never
+repeated per trial or per suspension.
+
+- `ChiSquare` (SCS, thesis §2.1.2): D > T(P(FA), dof), T from Eq. 2.13.
+- `FixedThreshold` (FT, Fesq's Marple, §2.2.1): max − min > T.
+- `Percent` (Fesq's second variant): 100 · (max − min) / |x̄| > T, x̄ the plain mean.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from .parity import node_wls
+from .stats import chi2_threshold
+
+__all__ = ["AbstractConsistencyTest", "ChiSquare", "FixedThreshold", "Percent"]
+
+
+def _concrete(x) -> np.ndarray | None:
+    try:
+        return np.asarray(x)
+    except Exception:  # a tracer: validated by whoever made it concrete
+        return None
+
+
+class AbstractConsistencyTest(eqx.Module):
+    """One node's consistency check."""
+
+    @abc.abstractmethod
+    def statistic(self, values: Array, variances: Array, valid: Array) -> tuple[Array, Array]:
+        """(statistic, dof) for one node; dof = m_valid − 1 (int32)."""
+
+    @abc.abstractmethod
+    def threshold(self, dof: Array) -> Array:
+        """Threshold for a node with `dof` degrees of freedom: scalar, or [n_nodes]."""
+
+    def __call__(self, values: Array, variances: Array, valid: Array) -> tuple[Array, Array]:
+        stat, dof = self.statistic(values, variances, valid)
+        return (dof >= 1) & (stat > self.threshold(jnp.maximum(dof, 1))), stat
+
+
+class ChiSquare(AbstractConsistencyTest):
+    """SCS: reject when D > χ²⁻¹(1 − P(FA) | dof) (Eqs. 2.8, 2.13).
+
+    `pfa`: scalar, or [n_nodes] (one P(FA) per node), each in (0, 1).
+    """
+
+    pfa: Array | float
+
+    def __check_init__(self):
+        p = _concrete(self.pfa)
+        if p is not None and not np.all((p > 0) & (p < 1)):
+            raise ValueError(f"ChiSquare: pfa must lie in (0, 1) at every node; got {p!r}.")
+
+    def statistic(self, values, variances, valid):
+        fit = node_wls(values, variances, valid)
+        return fit.statistic, fit.dof
+
+    def threshold(self, dof):
+        dtype = jnp.result_type(jnp.asarray(self.pfa), float)
+        return chi2_threshold(self.pfa, jnp.asarray(dof, dtype))
+
+
+def _range(values: Array, valid: Array) -> Array:
+    hi = jnp.max(jnp.where(valid, values, -jnp.inf))
+    lo = jnp.min(jnp.where(valid, values, jnp.inf))
+    return jnp.where(jnp.sum(valid) >= 2, hi - lo, 0.0)
+
+
+def _dof(valid: Array) -> Array:
+    return jnp.maximum(jnp.sum(valid, dtype=jnp.int32) - 1, 0)
+
+
+class FixedThreshold(AbstractConsistencyTest):
+    """FT: reject when max(values) − min(values) > T; variances are ignored.
+
+    `threshold_value`: scalar or [n_nodes], ≥ 0, in the node's units.
+    """
+
+    threshold_value: Array | float
+
+    def __check_init__(self):
+        t = _concrete(self.threshold_value)
+        if t is not None and not np.all(t >= 0):
+            raise ValueError(f"FixedThreshold: threshold_value must be >= 0; got {t!r}.")
+
+    def statistic(self, values, variances, valid):
+        return _range(values, valid), _dof(valid)
+
+    def threshold(self, dof):
+        return jnp.asarray(self.threshold_value)
+
+
+class Percent(AbstractConsistencyTest):
+    """Fesq's percentage variant: reject when 100 · range / |mean| > T (T in percent).
+
+    A node whose mean is 0 has an undefined percentage; it is rejected iff its range > 0.
+    """
+
+    threshold_value: Array | float
+
+    def __check_init__(self):
+        t = _concrete(self.threshold_value)
+        if t is not None and not np.all(t >= 0):
+            raise ValueError(f"Percent: threshold_value must be >= 0 (percent); got {t!r}.")
+
+    def statistic(self, values, variances, valid):
+        rng = _range(values, valid)
+        n = jnp.maximum(jnp.sum(valid), 1).astype(rng.dtype)
+        mean = jnp.abs(jnp.sum(jnp.where(valid, values, 0.0)) / n)
+        safe = jnp.where(mean > 0, mean, 1.0)
+        pct = jnp.where(mean > 0, 100 * rng / safe, jnp.where(rng > 0, jnp.inf, 0.0))
+        return pct, _dof(valid)
+
+    def threshold(self, dof):
+        return jnp.asarray(self.threshold_value)

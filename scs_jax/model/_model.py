@@ -1,0 +1,349 @@
+"""Declaring a model (plain Python) and building it into static arrays and a schedule.
+
+    model = Model(components=[...], sensors=[...], groups=[...])
+    compiled = model.build()
+
+`build` validates everything, with errors that name the object and say what to do,
+and compiles the message schedule of DESIGN.md's semantics. Nothing here is traced.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._components import AbstractComponent, Relation
+
+__all__ = ["CompiledModel", "Group", "Model", "RelationSpec", "Sensor"]
+
+
+class Sensor(NamedTuple):
+    """A sensor at `node` with standard deviation `sigma` ≥ 0 (0: an exact reading)."""
+
+    name: str
+    node: str
+    sigma: float
+
+
+class Group(NamedTuple):
+    """Objects (components and/or sensors) suspended together, e.g. the GPS axes."""
+
+    name: str
+    members: tuple[str, ...]
+
+
+class SourceSpec(NamedTuple):
+    """Where relation k's value for one source node comes from (static)."""
+
+    node: int
+    sensors: tuple[int, ...]  # sensors at the node, declaration order
+    relations: tuple[int, ...]  # relations into the node from other components
+
+
+class RelationSpec(NamedTuple):
+    id: int  # declaration order: value id n_sensors + id at the target node
+    component: int
+    local: int  # index into component.relations()
+    label: str  # "component: a, b -> c"
+    target: int
+    sources: tuple[SourceSpec, ...]
+
+
+class CompiledModel(eqx.Module):
+    """A validated model: components (arrays are leaves), sensor σ, static schedule.
+
+    Object index space, used by suspension masks: components first, then sensors.
+    """
+
+    components: tuple[AbstractComponent, ...]
+    sensor_sigma: jax.Array  # [n_sensors]
+    node_names: tuple[str, ...] = eqx.field(static=True)
+    sensor_names: tuple[str, ...] = eqx.field(static=True)
+    component_names: tuple[str, ...] = eqx.field(static=True)
+    group_names: tuple[str, ...] = eqx.field(static=True)
+    group_members: tuple[tuple[int, ...], ...] = eqx.field(static=True)
+    sensor_node: tuple[int, ...] = eqx.field(static=True)
+    relations: tuple[RelationSpec, ...] = eqx.field(static=True)  # in schedule order
+    slots: tuple[tuple[int, ...], ...] = eqx.field(static=True)  # per node: value ids
+    param_fields: tuple[tuple[str, ...], ...] = eqx.field(static=True)
+
+    @property
+    def object_names(self) -> tuple[str, ...]:
+        return self.component_names + self.sensor_names
+
+    @property
+    def candidate_names(self) -> tuple[str, ...]:
+        """Default candidates: every component, every sensor, every group."""
+        return self.object_names + self.group_names
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.node_names)
+
+    @property
+    def n_sensors(self) -> int:
+        return len(self.sensor_names)
+
+    @property
+    def n_objects(self) -> int:
+        return len(self.component_names) + len(self.sensor_names)
+
+    @property
+    def max_dof(self) -> int:
+        return max((len(s) for s in self.slots), default=1) - 1
+
+    def node_index(self, name: str) -> int:
+        if name not in self.node_names:
+            raise ValueError(f"Unknown node {name!r}; the model's nodes are {list(self.node_names)}.")
+        return self.node_names.index(name)
+
+    def object_index(self, name: str) -> tuple[int, ...]:
+        """Object indices a candidate name suspends (a group: all its members)."""
+        if name in self.group_names:
+            return self.group_members[self.group_names.index(name)]
+        if name in self.object_names:
+            return (self.object_names.index(name),)
+        raise ValueError(
+            f"Unknown candidate {name!r}: name a component, sensor or group of the model "
+            f"({len(self.candidate_names)} known, e.g. {list(self.candidate_names[:5])})."
+        )
+
+    def with_sigma(self, **sigmas: float) -> CompiledModel:
+        """A copy with some sensors' σ replaced, by sensor name."""
+        sig = np.asarray(self.sensor_sigma).copy()
+        for name, s in sigmas.items():
+            if name not in self.sensor_names:
+                raise ValueError(f"Unknown sensor {name!r}; sensors are {list(self.sensor_names)}.")
+            _check_sigma(name, s)
+            sig[self.sensor_names.index(name)] = s
+        return eqx.tree_at(lambda m: m.sensor_sigma, self, jnp.asarray(sig))
+
+
+def _check_sigma(name: str, sigma) -> None:
+    s = np.asarray(sigma, dtype=float)
+    if s.shape != () or not np.isfinite(s) or s < 0:
+        raise ValueError(
+            f"Sensor {name!r}: sigma must be a finite standard deviation >= 0 "
+            f"(0 for an exact reading); got {sigma!r}."
+        )
+
+
+def _label(comp: str, rel: Relation) -> str:
+    return f"{comp}: {', '.join(rel.sources)} -> {rel.target}"
+
+
+def _check_scalar_fn(label: str, fn, n: int, what: str) -> None:
+    args = [jax.ShapeDtypeStruct((), jnp.float32)] * n
+    try:
+        out = jax.eval_shape(fn, *args)
+    except Exception as e:  # the user's function failed on scalar inputs
+        raise ValueError(f"Relation {label!r}: its {what} failed on {n} scalar inputs: {e}") from e
+    if not hasattr(out, "shape") or out.shape != ():
+        shape = getattr(out, "shape", type(out).__name__)
+        raise ValueError(
+            f"Relation {label!r}: its {what} must return one scalar; it returned {shape}. "
+            "A relation writes one node: split vector outputs into one relation per node."
+        )
+
+
+class Model:
+    """A constraint model as declared: components, sensors, groups, and its nodes.
+
+    `nodes` may be given to fix their order and to catch typos (every port and sensor
+    must then name a declared node); by default the nodes are those the components
+    touch, in order of first appearance.
+    """
+
+    def __init__(
+        self,
+        components: Sequence[AbstractComponent],
+        sensors: Sequence[Sensor] = (),
+        groups: Sequence[Group] = (),
+        nodes: Sequence[str] | None = None,
+    ):
+        self.components = tuple(components)
+        self.sensors = tuple(Sensor(*s) for s in sensors)
+        self.groups = tuple(Group(g[0], tuple(g[1])) for g in groups)
+        self.nodes = None if nodes is None else tuple(nodes)
+
+    def build(self) -> CompiledModel:
+        """Validate and compile; raises ValueError naming the offending object."""
+        comps, sensors, groups = self.components, self.sensors, self.groups
+        for c in comps:
+            if not isinstance(c, AbstractComponent):
+                raise ValueError(f"{c!r} is not a component: subclass AbstractComponent.")
+        names = [c.name for c in comps] + [s.name for s in sensors] + [g.name for g in groups]
+        seen = set()
+        for n in names:
+            if not isinstance(n, str) or not n:
+                raise ValueError(f"Object name {n!r}: names must be non-empty strings.")
+            if n in seen:
+                raise ValueError(
+                    f"Duplicate name {n!r}: components, sensors and groups share one namespace "
+                    "(suspects are reported by name); rename one."
+                )
+            seen.add(n)
+        if not comps:
+            raise ValueError("Model has no components: add at least one.")
+
+        touched = []
+        for c in comps:
+            ports = c.inputs + c.outputs
+            if len(set(ports)) != len(ports):
+                raise ValueError(f"Component {c.name!r} uses a node twice among its ports {ports}.")
+            touched += [p for p in ports if p not in touched]
+        if self.nodes is None:
+            node_names = tuple(touched)
+        else:
+            node_names = self.nodes
+            if len(set(node_names)) != len(node_names):
+                raise ValueError(f"Duplicate node names in {node_names}.")
+            for c in comps:
+                for p in c.inputs + c.outputs:
+                    if p not in node_names:
+                        raise ValueError(
+                            f"Component {c.name!r} names unknown node {p!r}: declare it in "
+                            "`nodes` or fix the name."
+                        )
+            for n in node_names:
+                if n not in touched:
+                    raise ValueError(
+                        f"Node {n!r} is not connected to any component: connect it or remove it."
+                    )
+        node_of = {n: i for i, n in enumerate(node_names)}
+
+        for s in sensors:
+            _check_sigma(s.name, s.sigma)
+            if s.node not in node_of:
+                raise ValueError(
+                    f"Sensor {s.name!r} is attached to node {s.node!r}, which no component "
+                    "uses: connect it or remove the sensor."
+                )
+        obj_names = [c.name for c in comps] + [s.name for s in sensors]
+        group_members = []
+        for g in groups:
+            if not g.members:
+                raise ValueError(f"Group {g.name!r} is empty: list the objects it suspends.")
+            for m in g.members:
+                if m not in obj_names:
+                    raise ValueError(
+                        f"Group {g.name!r} names unknown object {m!r}: groups hold components "
+                        "and sensors of the model."
+                    )
+            group_members.append(tuple(sorted({obj_names.index(m) for m in g.members})))
+
+        # Relations, globally numbered in declaration order.
+        rels = []  # (component index, local index, Relation)
+        for ci, c in enumerate(comps):
+            rs = c.relations()
+            if not rs:
+                raise ValueError(f"Component {c.name!r} offers no relations.")
+            ports = set(c.inputs + c.outputs)
+            for li, r in enumerate(rs):
+                label = _label(c.name, r)
+                if r.target not in ports or not set(r.sources) <= ports or r.target in r.sources:
+                    raise ValueError(
+                        f"Relation {label!r} must read and write the component's own nodes "
+                        f"{sorted(ports)}, and not write a node it reads."
+                    )
+                _check_scalar_fn(label, r.fn, len(r.sources), "function")
+                if callable(r.q):
+                    _check_scalar_fn(label, r.q, len(r.sources), "process noise q")
+                rels.append((ci, li, r))
+
+        sensors_at = [[] for _ in node_names]
+        for si, s in enumerate(sensors):
+            sensors_at[node_of[s.node]].append(si)
+        into = [[] for _ in node_names]
+        for k, (ci, _, r) in enumerate(rels):
+            into[node_of[r.target]].append(k)
+
+        # Message dependencies: relation k reads, at each source node, the relations of
+        # other components that write it (the fallback when no sensor value is usable).
+        sources, deps = [], []
+        for ci, _, r in rels:
+            specs = []
+            for u in r.sources:
+                ui = node_of[u]
+                others = tuple(j for j in into[ui] if rels[j][0] != ci)
+                specs.append(SourceSpec(ui, tuple(sensors_at[ui]), others))
+            sources.append(tuple(specs))
+            deps.append(sorted({j for sp in specs for j in sp.relations}))
+        order = _topological(deps, [_label(comps[ci].name, r) for ci, _, r in rels])
+
+        specs = tuple(
+            RelationSpec(k, rels[k][0], rels[k][1], _label(comps[rels[k][0]].name, rels[k][2]),
+                         node_of[rels[k][2].target], sources[k])
+            for k in order
+        )
+        # Value ids at a node: sensor s -> s; relation k -> n_sensors + k (declaration id).
+        slots = tuple(
+            tuple(sensors_at[v]) + tuple(len(sensors) + k for k in into[v])
+            for v in range(len(node_names))
+        )
+        param_fields = tuple(
+            tuple(f for f, leaf in _array_fields(c)) for c in comps
+        )
+        return CompiledModel(
+            components=comps,
+            sensor_sigma=jnp.asarray([s.sigma for s in sensors], dtype=float),
+            node_names=node_names,
+            sensor_names=tuple(s.name for s in sensors),
+            component_names=tuple(c.name for c in comps),
+            group_names=tuple(g.name for g in groups),
+            group_members=tuple(group_members),
+            sensor_node=tuple(node_of[s.node] for s in sensors),
+            relations=specs,
+            slots=slots,
+            param_fields=param_fields,
+        )
+
+
+def _array_fields(c: AbstractComponent):
+    import dataclasses
+
+    for f in dataclasses.fields(c):
+        if f.metadata.get("static", False):
+            continue
+        v = getattr(c, f.name)
+        if isinstance(v, float | int | np.ndarray | jax.Array) and not isinstance(v, bool):
+            yield f.name, v
+
+
+def _topological(deps: list[list[int]], labels: list[str]) -> list[int]:
+    """Kahn's order (lowest id first); a cycle raises, naming the loop."""
+    n = len(deps)
+    users = [[] for _ in range(n)]
+    indeg = [len(d) for d in deps]
+    for k, d in enumerate(deps):
+        for j in d:
+            users[j].append(k)
+    ready = sorted(k for k in range(n) if indeg[k] == 0)
+    order = []
+    while ready:
+        k = ready.pop(0)
+        order.append(k)
+        for u in users[k]:
+            indeg[u] -= 1
+            if indeg[u] == 0:
+                ready.append(u)
+        ready.sort()
+    if len(order) == n:
+        return order
+    # Walk back along unresolved dependencies until a relation repeats: that is a loop.
+    left = {k for k in range(n) if indeg[k] > 0}
+    k, path = min(left), []
+    while k not in path:
+        path.append(k)
+        k = next(j for j in deps[k] if j in left)
+    loop = path[path.index(k):][::-1] + [k]
+    raise ValueError(
+        "Propagation loop: " + " => ".join(repr(labels[j]) for j in loop) + ". Values would "
+        "circulate through distinct components; break the loop (e.g. drop a reverse relation "
+        "or split the node) as the thesis does for GNC loops."
+    )

@@ -1,0 +1,107 @@
+"""Parity space: weighted least squares, residuals and the decision scalar D (thesis §2.1.1).
+
+Two forms:
+
+- `node_wls`: the constraint-suspension node, where every value measures one scalar
+  (H = a column of ones, N = 1). This is what the engine calls at every node.
+- `parity`: a general geometry `z = H x + e`.
+
+Both take a validity mask: invalid entries (missing sensors, unavailable messages) drop
+out and reduce the dof. Zero variances are legal (an exact value, e.g. a command read in
+software): exact values fix the estimate, the others are tested against it, and exact
+values that disagree give D = +inf (always rejected). Nothing divides by zero, and an
+invalid entry's value is never read, so a NaN there cannot leak into the result.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+
+__all__ = ["NodeFit", "ParityFit", "node_wls", "parity"]
+
+
+class NodeFit(NamedTuple):
+    """Result of `node_wls`: scalars (batch by vmap)."""
+
+    estimate: Array  # x̂, the WLS estimate (Eq. 2.2)
+    variance: Array  # var(x̂) = 1 / Σ w_i; 0 when an exact value fixes it
+    statistic: Array  # D = Σ w_i (z_i − x̂)² (Eq. 2.8); +inf on an exact conflict
+    dof: Array  # m − 1 over valid values (int32), 0 when fewer than two
+
+
+class ParityFit(NamedTuple):
+    """Result of `parity`."""
+
+    estimate: Array  # x̂ [N]
+    residual: Array  # f = z − H x̂ [M], 0 where invalid
+    statistic: Array  # D = fᵀ W f over non-exact rows; +inf if exact rows conflict
+    dof: Array  # M_valid − rank(H_valid) (int32)
+
+
+def _exact_tol(z: Array, exact: Array) -> Array:
+    # Exact values computed along different paths may differ by rounding only.
+    scale = jnp.max(jnp.where(exact, jnp.abs(z), 0.0), initial=1.0)
+    return 64 * jnp.finfo(z.dtype).eps * scale
+
+
+def node_wls(values: Array, variances: Array, valid: Array) -> NodeFit:
+    """WLS at a same-quantity node.
+
+    Args:
+        values: z [m].
+        variances: σ² [m], ≥ 0.
+        valid: [m] bool; invalid entries are ignored (their value may be NaN).
+
+    With w_i = 1/σ_i² over the valid non-exact values: x̂ = Σ w_i z_i / Σ w_i and
+    D = Σ w_i (z_i − x̂)², dof = m_valid − 1. If any valid value is exact (σ² = 0),
+    x̂ is the exact value (their mean) and var(x̂) = 0.
+    """
+    z = jnp.where(valid, values, 0.0)
+    exact = valid & (variances == 0)
+    noisy = valid & ~exact
+    w = jnp.where(noisy, 1.0 / jnp.where(noisy, variances, 1.0), 0.0)
+    w_sum = jnp.sum(w)
+    n_exact = jnp.sum(exact)
+    x_wls = jnp.sum(w * z) / jnp.where(w_sum > 0, w_sum, 1.0)
+    x_exact = jnp.sum(jnp.where(exact, z, 0.0)) / jnp.maximum(n_exact, 1).astype(z.dtype)
+    has_exact = n_exact > 0
+    x_hat = jnp.where(has_exact, x_exact, x_wls)
+    d = jnp.sum(w * (z - x_hat) ** 2)
+    spread = jnp.max(jnp.where(exact, z, -jnp.inf)) - jnp.min(jnp.where(exact, z, jnp.inf))
+    conflict = (n_exact >= 2) & (spread > _exact_tol(z, exact))
+    d = jnp.where(conflict, jnp.inf, d)
+    var_hat = jnp.where(has_exact, 0.0, 1.0 / jnp.where(w_sum > 0, w_sum, jnp.inf))
+    dof = jnp.maximum(jnp.sum(valid, dtype=jnp.int32) - 1, 0)
+    return NodeFit(x_hat, var_hat.astype(z.dtype), d, dof)
+
+
+def parity(H: Array, values: Array, variances: Array, valid: Array) -> ParityFit:
+    """Parity-space fit for a general geometry z = H x + e (Eqs. 2.2–2.8).
+
+    Args:
+        H: [M, N] measurement geometry.
+        values: z [M]; variances: σ² [M] ≥ 0; valid: [M] bool.
+
+    Exact rows (σ² = 0) are equality constraints H_e x = z_e, solved with the noisy
+    rows by the KKT system (pseudo-inverse, so that invalid rows and a rank-deficient
+    H_e need no special case). dof = M_valid − rank(H_valid).
+    """
+    m, n = H.shape
+    z = jnp.where(valid, values, 0.0)
+    exact = valid & (variances == 0)
+    noisy = valid & ~exact
+    w = jnp.where(noisy, 1.0 / jnp.where(noisy, variances, 1.0), 0.0)
+    he = H * exact[:, None]
+    kkt = jnp.block([[H.T @ (w[:, None] * H), he.T], [he, jnp.zeros((m, m), H.dtype)]])
+    rhs = jnp.concatenate([H.T @ (w * z), jnp.where(exact, z, 0.0)])
+    x_hat = (jnp.linalg.pinv(kkt) @ rhs)[:n]
+    f = jnp.where(valid, z - H @ x_hat, 0.0)
+    d = jnp.sum(w * f**2)
+    exact_res = jnp.max(jnp.where(exact, jnp.abs(f), 0.0), initial=0.0)
+    d = jnp.where(exact_res > 1e3 * _exact_tol(z, exact), jnp.inf, d)
+    rank = jnp.linalg.matrix_rank(H * valid[:, None])
+    dof = jnp.maximum(jnp.sum(valid, dtype=jnp.int32) - rank.astype(jnp.int32), 0)
+    return ParityFit(x_hat, f, d, dof)

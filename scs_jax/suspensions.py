@@ -1,0 +1,47 @@
+"""Suspension masks: which objects each isolation candidate switches off.
+
+A mask is one bool per object (components first, then sensors, as in
+`CompiledModel.object_names`). Candidates are built here, in Python, once per call;
+the engine evaluates all of them at once under vmap.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+
+import numpy as np
+
+from .model import CompiledModel
+
+__all__ = ["candidate_masks"]
+
+
+def candidate_masks(
+    model: CompiledModel, candidates: str | Sequence[str | Sequence[str]] = "singles"
+) -> tuple[tuple[str, ...], np.ndarray]:
+    """Names and masks [n_candidates, n_objects] of the isolation candidates.
+
+    candidates:
+        "singles": every component, every sensor, every group (the thesis's set).
+        "pairs": the singles plus every pair of distinct objects (simultaneous faults),
+            named "a+b".
+        a sequence: each entry a candidate name, or a tuple of names suspended together.
+    """
+    if isinstance(candidates, str):
+        if candidates not in ("singles", "pairs"):
+            raise ValueError(
+                f"candidates must be 'singles', 'pairs' or a list of names; got {candidates!r}."
+            )
+        entries: list[tuple[str, ...]] = [(n,) for n in model.candidate_names]
+        if candidates == "pairs":
+            entries += list(itertools.combinations(model.object_names, 2))
+    else:
+        entries = [(c,) if isinstance(c, str) else tuple(c) for c in candidates]
+        if not entries:
+            raise ValueError("candidates is empty: name at least one object or group.")
+    masks = np.zeros((len(entries), model.n_objects), dtype=bool)
+    for i, entry in enumerate(entries):
+        for name in entry:
+            masks[i, list(model.object_index(name))] = True
+    return tuple("+".join(e) for e in entries), masks
