@@ -94,7 +94,7 @@ def parity(H: Array, values: Array, variances: Array, valid: Array) -> ParityFit
     exact = valid & (variances == 0)
     noisy = valid & ~exact
     w = jnp.where(noisy, 1.0 / jnp.where(noisy, variances, 1.0), 0.0)
-    he = H * exact[:, None]
+    he = jnp.where(exact[:, None], H, 0.0)
     kkt = jnp.block([[H.T @ (w[:, None] * H), he.T], [he, jnp.zeros((m, m), H.dtype)]])
     rhs = jnp.concatenate([H.T @ (w * z), jnp.where(exact, z, 0.0)])
     x_hat = (jnp.linalg.pinv(kkt) @ rhs)[:n]
@@ -102,6 +102,6 @@ def parity(H: Array, values: Array, variances: Array, valid: Array) -> ParityFit
     d = jnp.sum(w * f**2)
     exact_res = jnp.max(jnp.where(exact, jnp.abs(f), 0.0), initial=0.0)
     d = jnp.where(exact_res > 1e3 * _exact_tol(z, exact), jnp.inf, d)
-    rank = jnp.linalg.matrix_rank(H * valid[:, None])
+    rank = jnp.linalg.matrix_rank(jnp.where(valid[:, None], H, 0.0))
     dof = jnp.maximum(jnp.sum(valid, dtype=jnp.int32) - rank.astype(jnp.int32), 0)
     return ParityFit(x_hat, f, d, dof)
