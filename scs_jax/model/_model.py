@@ -138,7 +138,7 @@ def _label(comp: str, rel: Relation) -> str:
 
 
 def _check_scalar_fn(label: str, fn, n: int, what: str) -> None:
-    args = [jax.ShapeDtypeStruct((), jnp.float32)] * n
+    args = [jax.ShapeDtypeStruct((), jnp.result_type(float))] * n
     try:
         out = jax.eval_shape(fn, *args)
     except Exception as e:  # the user's function failed on scalar inputs
@@ -341,7 +341,8 @@ def _topological(deps: list[list[int]], labels: list[str]) -> list[int]:
     while k not in path:
         path.append(k)
         k = next(j for j in deps[k] if j in left)
-    loop = path[path.index(k):][::-1] + [k]
+    cycle = path[path.index(k):][::-1]  # dependencies reversed: the order values flow
+    loop = cycle + cycle[:1]
     raise ValueError(
         "Propagation loop: " + " => ".join(repr(labels[j]) for j in loop) + ". Values would "
         "circulate through distinct components; break the loop (e.g. drop a reverse relation "
