@@ -1,0 +1,279 @@
+"""A plain per-trial reference of the SCS semantics: the engine's test oracle and speed baseline.
+
+One trial and one suspension at a time, read next to the thesis's Fig. 8 (SPEC.md §7):
+
+    0. place sensor data into the model
+    1. propagate values and variances forward and backward
+    2. check every node for consistency
+    3. if a fault is detected: for each candidate, suspend it, propagate, check;
+       if every node is consistent, it is a suspect
+
+Python loops and NumPy float64 throughout; no jit, no vmap. It shares with the engine
+only the declared objects (components and their `relations()`, sensors, groups, names)
+and the candidate list. Message sources are re-derived here from the components and
+sensors (DESIGN.md "Semantics"), evaluated on demand in dependency order, and Jacobians
+come from central finite differences rather than `jax.jacfwd`, so both the engine's
+schedule and its derivatives are checked independently.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, NamedTuple
+
+import equinox as eqx
+import jax
+import numpy as np
+import scipy.stats
+
+from .consistency import ChiSquare, FixedThreshold, Percent
+from .model import CompiledModel
+from .suspensions import candidate_masks
+
+__all__ = ["Diagnosis", "NodeStats", "Value", "diagnose", "propagate"]
+
+FD_STEP = 6e-6  # central-difference step relative to max(1, |x|): ≈ ε^(1/3), the optimum
+EXACT_TOL = 64  # exact values may differ by this many ulps (of max(1, |z|)) and still agree
+
+
+class Value(NamedTuple):
+    """One value at a node: a sensor reading or a relation's message."""
+
+    value: float
+    variance: float
+    origin: str  # "sensor <name>" or the relation, "<component>: <sources> -> <target>"
+
+
+class NodeStats(NamedTuple):
+    """Per-node results of the unsuspended run, [batch, n_nodes] each."""
+
+    reject: np.ndarray
+    statistic: np.ndarray
+    dof: np.ndarray
+    threshold: np.ndarray
+    estimate: np.ndarray
+    variance: np.ndarray
+
+
+class Diagnosis(NamedTuple):
+    """The engine's `Diagnosis`, as NumPy arrays: detected [B], suspects [B, K], isolated [B]."""
+
+    detected: np.ndarray
+    suspects: np.ndarray
+    isolated: np.ndarray
+    nodes: NodeStats
+    candidate_names: tuple[str, ...]
+    node_names: tuple[str, ...]
+
+    def suspect_names(self, trial: int) -> list[str]:
+        return [n for n, s in zip(self.candidate_names, self.suspects[trial], strict=True) if s]
+
+
+def _call(fn, x: list[float]) -> float:
+    return float(fn(*x))
+
+
+def _jacobian(fn, x: list[float]) -> list[float]:
+    """∂fn/∂x_i by central differences, step h = FD_STEP · max(1, |x_i|)."""
+    jac = []
+    for i, xi in enumerate(x):
+        h = FD_STEP * max(1.0, abs(xi))
+        up, down = list(x), list(x)
+        up[i], down[i] = xi + h, xi - h
+        jac.append((_call(fn, up) - _call(fn, down)) / (up[i] - down[i]))
+    return jac
+
+
+def _label(component: str, rel) -> str:
+    return f"{component}: {', '.join(rel.sources)} -> {rel.target}"
+
+
+def _with_params(model: CompiledModel, params: Mapping[str, Mapping[str, Any]]) -> list:
+    """The components, with one trial's parameter fields replaced."""
+    comps = list(model.components)
+    for name, fields in params.items():
+        i = model.component_names.index(name)
+        for field, value in fields.items():
+            comps[i] = eqx.tree_at(lambda c, f=field: getattr(c, f), comps[i],
+                                   np.asarray(value, dtype=float))
+    return comps
+
+
+def propagate(
+    model: CompiledModel,
+    readings: np.ndarray,
+    suspended: np.ndarray,
+    params: Mapping[str, Mapping[str, Any]] | None = None,
+) -> list[list[Value]]:
+    """The values at every node for one trial under one suspension (steps 0–1 of Fig. 8).
+
+    Args:
+        readings: [n_sensors]; NaN = missing.
+        suspended: [n_objects] bool, components then sensors.
+        params: this trial's component fields, {component: {field: value}}.
+
+    Returns, per node: its unsuspended finite sensor readings (declaration order), then
+    every available relation message into it (declaration order).
+    """
+    readings = np.asarray(readings, dtype=float)
+    suspended = np.asarray(suspended, dtype=bool)
+    comps = _with_params(model, params or {})
+    node = {name: v for v, name in enumerate(model.node_names)}
+    comp_off, sensor_off = suspended[: len(comps)], suspended[len(comps):]
+    sigma = np.asarray(model.sensor_sigma, dtype=float)
+
+    # 0. Place sensor data: a suspended sensor's reading is ignored, a NaN one is absent.
+    sensed: list[list[Value]] = [[] for _ in model.node_names]
+    for s, name in enumerate(model.sensor_names):
+        if not sensor_off[s] and np.isfinite(readings[s]):
+            sensed[model.sensor_node[s]].append(
+                Value(float(readings[s]), float(sigma[s]) ** 2, f"sensor {name}"))
+
+    # Every relation of every component, in declaration order, and the ones into each node.
+    relations = [(c, r) for c, comp in enumerate(comps) for r in comp.relations()]
+    into: list[list[int]] = [[] for _ in model.node_names]
+    for k, (_, r) in enumerate(relations):
+        into[node[r.target]].append(k)
+    messages: dict[int, Value | None] = {}
+
+    def lowest(values):  # the first of equal variances wins
+        return min(values, key=lambda m: m.variance, default=None)
+
+    def node_to(u: int, reader: int, path: tuple[int, ...]) -> Value | None:
+        """What node u sends a relation of component `reader`: sensor preference, else
+        the best message from another component (never back into its source)."""
+        if sensed[u]:
+            return lowest(sensed[u])
+        others = (message(k, path) for k in into[u] if relations[k][0] != reader)
+        return lowest(m for m in others if m is not None)
+
+    def message(k: int, path: tuple[int, ...] = ()) -> Value | None:
+        """Relation k's message to its target, or None when unavailable."""
+        if k in messages:
+            return messages[k]
+        c, rel = relations[k]
+        if k in path:
+            loop = [_label(comps[relations[j][0]].name, relations[j][1]) for j in path]
+            raise ValueError(f"Propagation loop: {' => '.join(loop)}")
+        sources = [node_to(node[u], c, (*path, k)) for u in rel.sources]
+        if comp_off[c] or any(s is None for s in sources):
+            messages[k] = None
+            return None
+        x = [s.value for s in sources]
+        jac = _jacobian(rel.fn, x)
+        q = _call(rel.q, x) if callable(rel.q) else float(rel.q)
+        # Eq. 3.1: Σ_out = A Σ_in Aᵀ + Q, independent sources.
+        variance = sum(j**2 * s.variance for j, s in zip(jac, sources, strict=True)) + q
+        messages[k] = Value(_call(rel.fn, x), variance, _label(comps[c].name, rel))
+        return messages[k]
+
+    with jax.enable_x64(True):  # relation functions written with jnp compute in float64
+        for k in range(len(relations)):
+            message(k)
+    return [sensed[v] + [messages[k] for k in into[v] if messages[k] is not None]
+            for v in range(len(model.node_names))]
+
+
+def node_wls(values: list[Value]) -> tuple[float, float, float]:
+    """(x̂, var x̂, D) at one node (SPEC §1, H = 1); exact values (σ² = 0) fix x̂."""
+    z = np.array([v.value for v in values])
+    s2 = np.array([v.variance for v in values])
+    exact = s2 == 0
+    w = 1.0 / s2[~exact]
+    if len(z) == 0:
+        return np.nan, np.inf, 0.0
+    if exact.any():
+        x_hat, var_hat = float(np.mean(z[exact])), 0.0
+    else:
+        x_hat, var_hat = float(np.sum(w * z) / np.sum(w)), float(1.0 / np.sum(w))
+    d = float(np.sum(w * (z[~exact] - x_hat) ** 2))
+    tol = EXACT_TOL * np.finfo(float).eps * np.max(np.abs(z[exact]), initial=1.0)
+    if exact.sum() >= 2 and np.ptp(z[exact]) > tol:
+        d = np.inf  # exact values that disagree: always a fault
+    return x_hat, var_hat, d
+
+
+def _statistic(test, values: list[Value]) -> float:
+    if isinstance(test, ChiSquare):
+        return node_wls(values)[2]
+    z = np.array([v.value for v in values])
+    spread = float(np.ptp(z)) if len(z) >= 2 else 0.0
+    if isinstance(test, FixedThreshold):
+        return spread
+    mean = abs(float(np.mean(z))) if len(z) else 0.0  # Percent: 100 · range / |plain mean|
+    if mean == 0:
+        return np.inf if spread > 0 else 0.0
+    return 100 * spread / mean
+
+
+def _at_node(param, v: int) -> float:
+    """A test parameter (scalar or [n_nodes]) at node v."""
+    a = np.asarray(param, dtype=float)
+    return float(a if a.ndim == 0 else a[v])
+
+
+def _threshold(test, dof: int, v: int) -> float:
+    if isinstance(test, ChiSquare):  # Eq. 2.13, per node and dof
+        return float(scipy.stats.chi2.isf(_at_node(test.pfa, v), max(dof, 1)))
+    return _at_node(test.threshold_value, v)
+
+
+def check(model: CompiledModel, values: list[list[Value]], test) -> list[tuple]:
+    """Step 2 of Fig. 8: per node (reject, statistic, dof, threshold, x̂, var x̂)."""
+    out = []
+    for v, vals in enumerate(values):
+        dof = max(len(vals) - 1, 0)
+        stat, thr = _statistic(test, vals), _threshold(test, dof, v)
+        x_hat, var_hat, _ = node_wls(vals)
+        out.append((dof >= 1 and stat > thr, stat, dof, thr, x_hat, var_hat))
+    return out
+
+
+def _pfa_vector(model: CompiledModel, pfa) -> np.ndarray:
+    if isinstance(pfa, Mapping):
+        out = np.full(model.n_nodes, 0.01)
+        for name, p in pfa.items():
+            out[model.node_names.index(name)] = p
+        return out
+    return np.broadcast_to(np.asarray(pfa, dtype=float), (model.n_nodes,)).copy()
+
+
+def diagnose(
+    model: CompiledModel,
+    readings: np.ndarray,
+    *,
+    pfa=None,
+    test=None,
+    candidates="singles",
+    params: Mapping[str, Mapping[str, Any]] | None = None,
+) -> Diagnosis:
+    """Fig. 8 for each trial of readings [batch, n_sensors], one trial and one candidate at a time.
+
+    Arguments as `scs_jax.engine.diagnose`; `test` is a `ChiSquare`, `FixedThreshold` or
+    `Percent` whose parameters are read and re-implemented here in NumPy/SciPy.
+    """
+    readings = np.asarray(readings, dtype=float)
+    if pfa is not None and test is not None:
+        raise ValueError("Give either pfa (for the chi-square test) or test, not both.")
+    if test is None:
+        test = ChiSquare(_pfa_vector(model, 0.01 if pfa is None else pfa))
+    names, masks = candidate_masks(model, candidates)
+    nothing = np.zeros(model.n_objects, dtype=bool)
+    params = params or {}
+    batch = readings.shape[0]
+    detected = np.zeros(batch, dtype=bool)
+    suspects = np.zeros((batch, len(names)), dtype=bool)
+    nodes = []
+    for b in range(batch):
+        trial = {c: {f: np.asarray(v)[b] for f, v in fs.items()} for c, fs in params.items()}
+        nominal = check(model, propagate(model, readings[b], nothing, trial), test)
+        nodes.append(nominal)
+        detected[b] = any(row[0] for row in nominal)
+        if detected[b]:
+            for i, mask in enumerate(masks):
+                under = check(model, propagate(model, readings[b], mask, trial), test)
+                suspects[b, i] = not any(row[0] for row in under)
+    cols = np.array(nodes, dtype=object).reshape(batch, model.n_nodes, 6)
+    dtypes = (bool, float, np.int32, float, float, float)
+    stats = NodeStats(*(cols[..., j].astype(t) for j, t in enumerate(dtypes)))
+    return Diagnosis(detected, suspects, suspects.any(axis=1), stats, names, model.node_names)
