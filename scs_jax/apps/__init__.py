@@ -1,0 +1,1 @@
+"""Applications of scs_jax: simulators and constraint models of real systems."""

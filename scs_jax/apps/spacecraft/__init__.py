@@ -1,0 +1,30 @@
+"""The thesis's spacecraft (ch. 4): parameters, fault injection and simulator."""
+
+from .faults import Faults as Faults
+from .faults import concat as concat
+from .faults import faulty_objects as faulty_objects
+from .faults import group_bias as group_bias
+from .faults import no_fault as no_fault
+from .faults import sensor_bias as sensor_bias
+from .faults import thruster_index as thruster_index
+from .faults import thruster_stuck_off as thruster_stuck_off
+from .faults import thruster_stuck_on as thruster_stuck_on
+from .params import AXES as AXES
+from .params import IMU_SAMPLE_RATE_HZ as IMU_SAMPLE_RATE_HZ
+from .params import LN200_ACCEL_SD as LN200_ACCEL_SD
+from .params import LN200_RW as LN200_RW
+from .params import MIMU_ACCEL_SD as MIMU_ACCEL_SD
+from .params import MIMU_RW as MIMU_RW
+from .params import N_THRUSTERS as N_THRUSTERS
+from .params import REDUNDANT_SENSOR_ORDER as REDUNDANT_SENSOR_ORDER
+from .params import SENSOR_ORDER as SENSOR_ORDER
+from .params import THRUSTER_NAMES as THRUSTER_NAMES
+from .params import SpacecraftParams as SpacecraftParams
+from .params import accel_sd_from_random_walk as accel_sd_from_random_walk
+from .params import axes_of as axes_of
+from .params import force_directions as force_directions
+from .params import sensor_names as sensor_names
+from .simulator import SimResult as SimResult
+from .simulator import simulate as simulate
+from .simulator import simulate_keys as simulate_keys
+from .simulator import simulate_trial as simulate_trial
