@@ -1,0 +1,584 @@
+"""The single-node study of thesis §3.3.2 (Figs. 11–13): SCS against FT at one node.
+
+Three values of one quantity meet at a node: x1 and x2 with standard deviation σ0,
+x3 with σ3 = ratio · σ0. A fault is a deterministic bias b on x2. Per point, `trials`
+nominal and `trials` faulty trials are drawn (the thesis: 1000 + 1000) and scored by
+
+- **SCS**: D (Eq. 2.8) > χ²⁻¹(1 − P(FA) | dof) (Eq. 2.13), with the P(FA) that maximises
+  the expected FOM for the known fault mode: `optimal_pfa(dof, λ)`, λ the noncentrality
+  of a bias b on x2 (Appendix A). Its expected curve is FOM(P(FA), P(MD) of Eq. 3.3).
+- **FT**: max − min > T (Fesq's Marple, §2.2.1), T chosen to maximise the empirical FOM
+  (Eq. 3.6, c1 = c2 = 1) of the very trials it is scored on, as in the thesis. Because
+  that flatters FT (SPEC §10.2), it is also scored on a second, fresh set of trials.
+
+FOM retention = FOM(ratio 10) / FOM(ratio 1); the thesis reports 97 % for SCS and 87 %
+for FT. The two-value variant (Fig. 13) has x1 (σ0) and x2 (ratio · σ0), the bias on
+x2 and dof = 1; there FT and SCS coincide.
+
+Two decisions the thesis leaves open (SPEC §10.1), both parameters here:
+
+- `axis`: "sd-ratio" reads the x-axis label literally, σ3 = ratio · σ0;
+  "variance-ratio" reads it as σ3² / σ0², so σ3 = √ratio · σ0.
+- `bias`: never stated. The default (`bias=None`) is the bias at which SCS's expected
+  FOM at ratio 1 equals 0.99, the starting value of the SCS curves in Fig. 12
+  (`calibrate_bias`). It is fixed by that starting point, never by the retentions;
+  `bias_sensitivity` shows how the retentions move with it.
+
+Random draws: one `jax.random` key per (seed, number of values, ratio), independent of
+the axis reading and of the bias, so the two readings share their ratio-1 trials and a
+bias scan uses common random numbers. Everything per point is vectorised; the only
+Python loop is over the ratio points.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from collections.abc import Sequence
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.optimize
+from jax import Array
+
+from .parity import node_wls
+from .stats import chi2_threshold, expected_pmd, fom, noncentrality, optimal_pfa
+
+__all__ = [
+    "AXES",
+    "DEFAULT_RATIOS",
+    "QUICK_RATIOS",
+    "THESIS_RETENTION",
+    "axis_report",
+    "bias_sensitivity",
+    "calibrate_bias",
+    "demo",
+    "expected_point",
+    "format_table",
+    "optimal_ft_threshold",
+    "plot_report",
+    "reproduce",
+    "run_study",
+    "sigmas_for",
+    "write_outputs",
+]
+
+AXES = ("sd-ratio", "variance-ratio")
+DEFAULT_RATIOS = tuple(float(r) for r in range(1, 16))
+QUICK_RATIOS = (1.0, 2.0, 5.0, 10.0, 15.0)
+DEFAULT_TRIALS = 1000
+QUICK_TRIALS = 200
+SENSITIVITY_BIASES = (3.0, 4.0, 5.0, 6.0, 7.0)  # in units of σ0
+THESIS_RETENTION = {"scs": 0.97, "ft": 0.87}
+THESIS_FOM_AT_RATIO_1 = 0.99  # SCS's starting value, read off Fig. 12
+FAULTY = 1  # the bias is on x2 (index 1)
+RETENTION_RATIOS = (1.0, 10.0)
+
+
+def _check_axis(axis: str) -> None:
+    if axis not in AXES:
+        raise ValueError(f"axis must be one of {AXES}; got {axis!r}.")
+
+
+def sigmas_for(ratio: float, axis: str, n_values: int = 3, sigma0: float = 1.0) -> np.ndarray:
+    """Standard deviations [n_values] at one point: σ0 for all but the last value.
+
+    The last value (x3; x2 in the two-value study) has σ = ratio · σ0 ("sd-ratio") or
+    √ratio · σ0 ("variance-ratio", reading the axis as σ²/σ0²).
+    """
+    _check_axis(axis)
+    if n_values < 2:
+        raise ValueError(f"n_values must be >= 2 (a node needs two values); got {n_values}.")
+    if not ratio > 0:
+        raise ValueError(f"ratio must be > 0; got {ratio!r}.")
+    last = ratio * sigma0 if axis == "sd-ratio" else math.sqrt(ratio) * sigma0
+    return np.array([sigma0] * (n_values - 1) + [last])
+
+
+@jax.jit
+def optimal_ft_threshold(
+    nominal_ranges: Array, faulty_ranges: Array, c1: float = 1.0, c2: float = 1.0
+) -> tuple[Array, Array]:
+    """The FT threshold with the best empirical FOM (Eq. 3.6), found exactly.
+
+    Args:
+        nominal_ranges: max − min of each nominal trial [n_nominal].
+        faulty_ranges: max − min of each faulty trial [n_faulty].
+        c1, c2: the FOM's weights of P(FA) and P(MD).
+
+    FT rejects when range > T, so P(FA)(T) and P(MD)(T) are step functions that change
+    only at the observed ranges: every threshold in [u_k, u_k+1) between consecutive
+    distinct pooled ranges scores alike. All of them are scored at once from the sorted
+    ranges (`searchsorted`), together with "reject everything" (T below every range).
+    Returns (T, FOM) with T the midpoint of the best interval (the largest range if the
+    best is to reject nothing; just below the smallest if it is to reject everything);
+    among equal FOMs the smallest threshold wins.
+    """
+    nom = jnp.sort(nominal_ranges)
+    fau = jnp.sort(faulty_ranges)
+    cand = jnp.sort(jnp.concatenate([nom, fau]))
+    pfa = (nom.size - jnp.searchsorted(nom, cand, side="right")) / nom.size
+    pmd = jnp.searchsorted(fau, cand, side="right") / fau.size
+    foms = 1 - (c1 * pfa + c2 * pmd) / (c1 + c2)
+    k = jnp.argmax(foms)
+    nxt = jnp.searchsorted(cand, cand[k], side="right")
+    upper = cand[jnp.minimum(nxt, cand.size - 1)]
+    t = jnp.where(nxt < cand.size, (cand[k] + upper) / 2, cand[k])
+    reject_all = 1 - c1 / (c1 + c2) + jnp.zeros_like(foms[k])  # P(FA) = 1, P(MD) = 0
+    below = jnp.nextafter(cand[0], jnp.asarray(-jnp.inf, cand.dtype))
+    use_all = reject_all > foms[k]
+    return jnp.where(use_all, below, t), jnp.where(use_all, reject_all, foms[k])
+
+
+@partial(jax.jit, static_argnames=("trials", "width"))
+def _draw(key: Array, trials: int, width: int) -> Array:
+    """Standard normals [4, trials, width]: nominal, faulty, fresh nominal, fresh faulty."""
+    return jax.random.normal(key, (4, trials, width))
+
+
+@jax.jit
+def _trial_statistics(z: Array, sigmas: Array, bias: Array) -> tuple[Array, Array]:
+    """D (Eq. 2.8) and range for the 4 sets of `_draw`, each [4, trials].
+
+    Values are z · σ, plus the bias on x2 in the faulty sets (1 and 3).
+    """
+    m = sigmas.shape[0]
+    shift = jnp.where(jnp.arange(m) == FAULTY, bias, 0.0)
+    faulty_set = jnp.array([False, True, False, True])
+    x = z[..., :m] * sigmas[None, None, :]
+    x = x + jnp.where(faulty_set[:, None, None], shift[None, None, :], 0.0)
+    flat = x.reshape(-1, m)
+    d = jax.vmap(node_wls, in_axes=(0, None, None))(flat, sigmas**2, jnp.ones(m, bool)).statistic
+    return d.reshape(x.shape[:2]), jnp.max(x, axis=-1) - jnp.min(x, axis=-1)
+
+
+def _rates(stat_nominal: Array, stat_faulty: Array, threshold) -> tuple[float, float]:
+    """(P(FA), P(MD)) of the test `stat > threshold`."""
+    return float(jnp.mean(stat_nominal > threshold)), float(jnp.mean(stat_faulty <= threshold))
+
+
+def _fom(pfa: float, pmd: float, c1: float, c2: float) -> float:
+    return float(fom(pfa, pmd, c1, c2))
+
+
+def expected_point(
+    sigmas: Sequence[float], bias: float, c1: float = 1.0, c2: float = 1.0
+) -> dict[str, float]:
+    """SCS's design and expected performance for a bias on x2 (Eqs. 2.13, 3.3, 3.6).
+
+    Returns λ (Appendix A), the optimal input P(FA), the χ² threshold, and the expected
+    P(MD) and FOM.
+    """
+    sig = jnp.asarray(np.asarray(sigmas, float))
+    dof = float(sig.shape[0] - 1)
+    lam = float(noncentrality(sig, FAULTY, bias))
+    pfa = float(optimal_pfa(dof, lam, c1, c2))
+    pmd = float(expected_pmd(pfa, dof, lam))
+    return {
+        "lam": lam,
+        "pfa_input": pfa,
+        "threshold": float(chi2_threshold(pfa, dof)),
+        "pmd_expected": pmd,
+        "fom_expected": _fom(pfa, pmd, c1, c2),
+    }
+
+
+def _point_key(seed: int, n_values: int, ratio: float) -> Array:
+    key = jax.random.fold_in(jax.random.key(seed), n_values)
+    return jax.random.fold_in(key, int(round(ratio * 1000)))
+
+
+def _simulate_point(
+    ratio: float,
+    *,
+    axis: str,
+    n_values: int,
+    bias: float,
+    trials: int,
+    seed: int,
+    sigma0: float,
+    c1: float,
+    c2: float,
+) -> dict[str, Any]:
+    sigmas = sigmas_for(ratio, axis, n_values, sigma0)
+    scs = expected_point(sigmas, bias, c1, c2)
+    sig = jnp.asarray(sigmas)
+    # One draw shape for both studies (compiled once); the two-value study uses 2 columns.
+    z = _draw(_point_key(seed, n_values, ratio), trials, max(n_values, 3)).astype(sig.dtype)
+    d, rng = _trial_statistics(z, sig, jnp.asarray(bias, sig.dtype))
+    scs_pfa, scs_pmd = _rates(d[0], d[1], scs["threshold"])
+    fresh_pfa, fresh_pmd = _rates(d[2], d[3], scs["threshold"])
+    t_ft, _ = optimal_ft_threshold(rng[0], rng[1], c1, c2)
+    ft_pfa, ft_pmd = _rates(rng[0], rng[1], t_ft)
+    ft_fresh_pfa, ft_fresh_pmd = _rates(rng[2], rng[3], t_ft)
+    return {
+        "ratio": float(ratio),
+        "sigmas": [float(s) for s in sigmas],
+        "scs": {
+            **scs,
+            "pfa": scs_pfa,
+            "pmd": scs_pmd,
+            "fom": _fom(scs_pfa, scs_pmd, c1, c2),
+            "fresh": {
+                "pfa": fresh_pfa,
+                "pmd": fresh_pmd,
+                "fom": _fom(fresh_pfa, fresh_pmd, c1, c2),
+            },
+        },
+        "ft": {
+            "threshold": float(t_ft),
+            "pfa": ft_pfa,
+            "pmd": ft_pmd,
+            "fom": _fom(ft_pfa, ft_pmd, c1, c2),
+            "fresh": {
+                "pfa": ft_fresh_pfa,
+                "pmd": ft_fresh_pmd,
+                "fom": _fom(ft_fresh_pfa, ft_fresh_pmd, c1, c2),
+            },
+        },
+    }
+
+
+def calibrate_bias(
+    target_fom: float = THESIS_FOM_AT_RATIO_1,
+    n_values: int = 3,
+    sigma0: float = 1.0,
+    c1: float = 1.0,
+    c2: float = 1.0,
+) -> float:
+    """The bias b at which SCS's expected FOM at ratio 1 (all σ = σ0) is `target_fom`.
+
+    The expected FOM with the optimal P(FA) rises monotonically with b; solved by Brent's
+    method on b / σ0 ∈ [0.01, 100].
+    """
+    if not 0.5 < target_fom < 1:
+        raise ValueError(f"target_fom must lie in (0.5, 1); got {target_fom!r}.")
+    sigmas = [sigma0] * n_values
+
+    def gap(b: float) -> float:
+        return expected_point(sigmas, b * sigma0, c1, c2)["fom_expected"] - target_fom
+
+    return float(scipy.optimize.brentq(gap, 0.01, 100.0, xtol=1e-10)) * sigma0
+
+
+def _retention(points: list[dict[str, Any]], get) -> float:
+    by_ratio = {p["ratio"]: p for p in points}
+    lo, hi = (by_ratio[r] for r in RETENTION_RATIOS)
+    return get(hi) / get(lo)
+
+
+def _retention_se(points: list[dict[str, Any]], method: str, trials: int) -> float:
+    """Binomial standard error of FOM(10)/FOM(1) (delta method, rates at their estimates).
+
+    For FT tuned on the scored trials this ignores the tuning's optimism.
+    """
+    by_ratio = {p["ratio"]: p[method] for p in points}
+    lo, hi = (by_ratio[r] for r in RETENTION_RATIOS)
+
+    def rel_var(r):
+        var = (r["pfa"] * (1 - r["pfa"]) + r["pmd"] * (1 - r["pmd"])) / (4 * trials)
+        return var / r["fom"] ** 2
+
+    return hi["fom"] / lo["fom"] * math.sqrt(rel_var(lo) + rel_var(hi))
+
+
+def run_study(
+    ratios: Sequence[float] = DEFAULT_RATIOS,
+    bias: float | None = None,
+    trials: int = DEFAULT_TRIALS,
+    seed: int = 0,
+    axis: str = "sd-ratio",
+    n_values: int = 3,
+    sigma0: float = 1.0,
+    c1: float = 1.0,
+    c2: float = 1.0,
+) -> dict[str, Any]:
+    """One curve of Figs. 11–13: SCS and FT over the σ ratios.
+
+    Args:
+        ratios: the x-axis points; must include 1 and 10 (retention = FOM(10) / FOM(1)).
+        bias: fault bias on x2, same units as σ0; None = `calibrate_bias(sigma0=sigma0)`
+            (the three-value calibration, used for the two-value study too).
+        trials: nominal trials and faulty trials per point, each (also the size of the
+            fresh set FT is scored on).
+        axis: "sd-ratio" or "variance-ratio" (see `sigmas_for`).
+        n_values: 3 (Figs. 11–12) or 2 (Fig. 13).
+
+    Returns a JSON-ready dict: bias, axis, n_values, trials, seed, sigma0, points (one per
+    ratio: sigmas; scs: lam, pfa_input, threshold, pmd/fom_expected, empirical pfa, pmd,
+    fom and the same on the fresh set; ft: threshold, pfa, pmd, fom and fresh) and
+    retention (scs, ft, ft_fresh, scs_fresh, scs_expected, and the binomial standard
+    errors scs_se, ft_se).
+    """
+    _check_axis(axis)
+    ratios = [float(r) for r in ratios]
+    missing = [r for r in RETENTION_RATIOS if r not in ratios]
+    if missing:
+        raise ValueError(
+            f"ratios must include {RETENTION_RATIOS} (retention = FOM(10) / FOM(1)); "
+            f"missing {missing}."
+        )
+    if len(set(ratios)) != len(ratios):
+        raise ValueError(f"ratios must be distinct; got {ratios}.")
+    if trials < 1:
+        raise ValueError(f"trials must be >= 1; got {trials}.")
+    if bias is None:
+        bias = calibrate_bias(sigma0=sigma0, c1=c1, c2=c2)
+    opts = dict(axis=axis, n_values=n_values, bias=float(bias), trials=trials, seed=seed)
+    points = [_simulate_point(r, sigma0=sigma0, c1=c1, c2=c2, **opts) for r in ratios]
+    retention = {
+        "scs": _retention(points, lambda p: p["scs"]["fom"]),
+        "ft": _retention(points, lambda p: p["ft"]["fom"]),
+        "ft_fresh": _retention(points, lambda p: p["ft"]["fresh"]["fom"]),
+        "scs_fresh": _retention(points, lambda p: p["scs"]["fresh"]["fom"]),
+        "scs_expected": _retention(points, lambda p: p["scs"]["fom_expected"]),
+        "scs_se": _retention_se(points, "scs", trials),
+        "ft_se": _retention_se(points, "ft", trials),
+    }
+    return {**opts, "sigma0": sigma0, "points": points, "retention": retention}
+
+
+def bias_sensitivity(
+    biases: Sequence[float] = SENSITIVITY_BIASES,
+    *,
+    axis: str = "sd-ratio",
+    trials: int = DEFAULT_TRIALS,
+    seed: int = 0,
+    sigma0: float = 1.0,
+) -> list[dict[str, float]]:
+    """Retentions for several biases (given in units of σ0), three values, ratios 1 and 10.
+
+    The draws are those of `run_study` at the same seed (common random numbers).
+    """
+    rows = []
+    for b in biases:
+        s = run_study(RETENTION_RATIOS, b * sigma0, trials, seed, axis, 3, sigma0)
+        at1, at10 = s["points"]
+        rows.append(
+            {
+                "bias_sigma0": float(b),
+                "scs_fom_expected_1": at1["scs"]["fom_expected"],
+                "scs_fom_1": at1["scs"]["fom"],
+                "ft_fom_1": at1["ft"]["fom"],
+                **{f"retention_{k}": v for k, v in s["retention"].items()},
+            }
+        )
+    return rows
+
+
+def axis_report(
+    axis: str,
+    *,
+    ratios: Sequence[float] = DEFAULT_RATIOS,
+    bias: float | None = None,
+    trials: int = DEFAULT_TRIALS,
+    seed: int = 0,
+    sensitivity_biases: Sequence[float] = SENSITIVITY_BIASES,
+    sigma0: float = 1.0,
+) -> dict[str, Any]:
+    """The full report for one axis reading: the JSON written by the benchmark.
+
+    Top level: bias, axis, retention {scs, ft}, thesis {scs, ft}, points (three values),
+    and bias_sigma0, bias_reason, trials, seed, sigma0, retention_more (ft_fresh,
+    scs_fresh, scs_expected), two_value {points, retention}, sensitivity, runtime_s.
+    """
+    start = time.perf_counter()
+    if bias is None:
+        bias = calibrate_bias(sigma0=sigma0)
+        reason = (
+            f"default: the bias at which SCS's expected FOM (Eq. 3.3, optimal P(FA)) at "
+            f"ratio 1 equals {THESIS_FOM_AT_RATIO_1}, the starting value of the SCS curves "
+            f"in Fig. 12; the thesis does not state its bias"
+        )
+    else:
+        reason = "set by the caller"
+    three = run_study(ratios, bias, trials, seed, axis, 3, sigma0)
+    two = run_study(ratios, bias, trials, seed, axis, 2, sigma0)
+    sens = bias_sensitivity(sensitivity_biases, axis=axis, trials=trials, seed=seed, sigma0=sigma0)
+    ret = three["retention"]
+    return {
+        "bias": float(bias),
+        "axis": axis,
+        "retention": {"scs": ret["scs"], "ft": ret["ft"]},
+        "thesis": dict(THESIS_RETENTION),
+        "points": three["points"],
+        "bias_sigma0": float(bias) / sigma0,
+        "bias_reason": reason,
+        "trials": trials,
+        "seed": seed,
+        "sigma0": sigma0,
+        "retention_more": {k: v for k, v in ret.items() if k not in ("scs", "ft")},
+        "two_value": {"points": two["points"], "retention": two["retention"]},
+        "sensitivity": sens,
+        "runtime_s": time.perf_counter() - start,
+    }
+
+
+_AXIS_LABEL = {"sd-ratio": "σ3 = ratio·σ0", "variance-ratio": "σ3² = ratio·σ0²"}
+
+
+def format_table(report: dict[str, Any]) -> str:
+    """The printed table of one `axis_report`."""
+    axis, b = report["axis"], report["bias_sigma0"]
+    lines = [
+        f"Single node, thesis §3.3.2 — axis {axis} ({_AXIS_LABEL[axis]}), "
+        f"bias on x2 = {b:.3f} σ0, {report['trials']} nominal + {report['trials']} faulty "
+        f"trials per point, seed {report['seed']}",
+        f"  bias: {report['bias_reason']}",
+        "  three values (Figs. 11–12); FT-fresh = FT's tuned threshold scored on fresh trials",
+        "  ratio  σ3/σ0 | SCS P(FA)  P(MD)    FOM  expected | FT     T  P(FA)  P(MD)    FOM  fresh",
+    ]
+    for p in report["points"]:
+        s, f = p["scs"], p["ft"]
+        lines.append(
+            f"  {p['ratio']:5g} {p['sigmas'][-1] / report['sigma0']:6.3f} |"
+            f"    {s['pfa']:.3f}  {s['pmd']:.3f}  {s['fom']:.3f}    {s['fom_expected']:.3f} |"
+            f" {f['threshold']:6.3f}  {f['pfa']:.3f}  {f['pmd']:.3f}  {f['fom']:.3f}"
+            f"  {f['fresh']['fom']:.3f}"
+        )
+    r, m, t = report["retention"], report["retention_more"], report["thesis"]
+    lines += [
+        f"  retention FOM(10)/FOM(1): SCS {r['scs']:.1%} ± {m['scs_se']:.1%} (thesis "
+        f"{t['scs']:.0%}; expected {m['scs_expected']:.1%}), FT {r['ft']:.1%} ± "
+        f"{m['ft_se']:.1%} (thesis {t['ft']:.0%}; fresh {m['ft_fresh']:.1%})",
+        "  two values (Fig. 13, dof 1), σ2/σ0 varied:",
+        "  ratio  σ2/σ0 |   SCS  expected |    FT  FT-fresh  FT−SCS",
+    ]
+    for p in report["two_value"]["points"]:
+        s, f = p["scs"], p["ft"]
+        lines.append(
+            f"  {p['ratio']:5g} {p['sigmas'][-1] / report['sigma0']:6.3f} |"
+            f" {s['fom']:.3f}     {s['fom_expected']:.3f} | {f['fom']:.3f}     "
+            f"{f['fresh']['fom']:.3f}  {f['fom'] - s['fom']:+.3f}"
+        )
+    lines += [
+        "  bias sensitivity (three values, ratios 1 and 10):",
+        "   b/σ0 | SCS FOM(1)  expected | retention: SCS  expected      FT  FT-fresh",
+    ]
+    for row in report["sensitivity"]:
+        lines.append(
+            f"  {row['bias_sigma0']:5g} |      {row['scs_fom_1']:.3f}"
+            f"     {row['scs_fom_expected_1']:.3f} |"
+            f"           {row['retention_scs']:5.1%}     {row['retention_scs_expected']:5.1%}"
+            f"   {row['retention_ft']:5.1%}     {row['retention_ft_fresh']:5.1%}"
+        )
+    return "\n".join(lines)
+
+
+def plot_report(report: dict[str, Any]):
+    """FOM against ratio (matplotlib Figure, no pyplot): three values (Fig. 11), two (Fig. 13)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 4.2), layout="constrained")
+    label = "σ3²/σ0²" if report["axis"] == "variance-ratio" else "σ3/σ0"
+    panels = [
+        (report["points"], f"three values, bias on x2 (Figs. 11–12); x-axis {label}", label),
+        (report["two_value"]["points"], "two values (Fig. 13)", label.replace("3", "2")),
+    ]
+    for ax, (points, title, xlabel) in zip(fig.subplots(1, 2), panels, strict=True):
+        r = [p["ratio"] for p in points]
+        ax.plot(r, [p["ft"]["fom"] for p in points], "o-", label="FT (tuned on scored trials)")
+        ax.plot(r, [p["ft"]["fresh"]["fom"] for p in points], "o--", alpha=0.6, label="FT (fresh)")
+        ax.plot(r, [p["scs"]["fom"] for p in points], "s-", label="SCS")
+        ax.plot(r, [p["scs"]["fom_expected"] for p in points], "k:", label="SCS expected")
+        ax.set(title=title, xlabel=xlabel, ylabel="FOM (Eq. 3.6)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"b = {report['bias_sigma0']:.3f} σ0, {report['trials']} + {report['trials']}")
+    return fig
+
+
+def _csv_rows(report: dict[str, Any]) -> list[dict[str, Any]]:
+    rows = []
+    for n, points in ((3, report["points"]), (2, report["two_value"]["points"])):
+        for p in points:
+            s, f = p["scs"], p["ft"]
+            rows.append(
+                {
+                    "axis": report["axis"],
+                    "n_values": n,
+                    "ratio": p["ratio"],
+                    "sigma_varied": p["sigmas"][-1],
+                    "bias": report["bias"],
+                    "scs_lam": s["lam"],
+                    "scs_pfa_input": s["pfa_input"],
+                    "scs_threshold": s["threshold"],
+                    "scs_pfa": s["pfa"],
+                    "scs_pmd": s["pmd"],
+                    "scs_fom": s["fom"],
+                    "scs_pmd_expected": s["pmd_expected"],
+                    "scs_fom_expected": s["fom_expected"],
+                    "scs_fom_fresh": s["fresh"]["fom"],
+                    "ft_threshold": f["threshold"],
+                    "ft_pfa": f["pfa"],
+                    "ft_pmd": f["pmd"],
+                    "ft_fom": f["fom"],
+                    "ft_pfa_fresh": f["fresh"]["pfa"],
+                    "ft_pmd_fresh": f["fresh"]["pmd"],
+                    "ft_fom_fresh": f["fresh"]["fom"],
+                }
+            )
+    return rows
+
+
+def write_outputs(report: dict[str, Any], out_dir: str | Path) -> list[Path]:
+    """Write single_node_<axis>.json, .csv and (with matplotlib) .png; returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = out / f"single_node_{report['axis']}"
+    paths = [stem.with_suffix(".json"), stem.with_suffix(".csv")]
+    paths[0].write_text(json.dumps(report, indent=2) + "\n")
+    rows = _csv_rows(report)
+    with paths[1].open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    try:
+        fig = plot_report(report)
+    except ImportError:
+        return paths
+    fig.savefig(stem.with_suffix(".png"), dpi=120)
+    return [*paths, stem.with_suffix(".png")]
+
+
+def reproduce(
+    out_dir: str | Path | None = None,
+    *,
+    axes: Sequence[str] = AXES,
+    quick: bool = False,
+    trials: int | None = None,
+    seed: int = 0,
+    bias: float | None = None,
+    ratios: Sequence[float] | None = None,
+) -> tuple[dict[str, dict[str, Any]], str]:
+    """Run the study for each axis reading; write outputs when `out_dir` is given.
+
+    quick: 200 trials and ratios (1, 2, 5, 10, 15) unless given. Runs in float64
+    whatever the global `jax_enable_x64`. Returns ({axis: report}, printed text).
+    """
+    for axis in axes:
+        _check_axis(axis)
+    trials = trials or (QUICK_TRIALS if quick else DEFAULT_TRIALS)
+    ratios = ratios or (QUICK_RATIOS if quick else DEFAULT_RATIOS)
+    reports, texts = {}, []
+    for axis in axes:
+        with jax.enable_x64(True):  # the same numbers whatever the caller's setting
+            rep = axis_report(axis, ratios=ratios, bias=bias, trials=trials, seed=seed)
+        reports[axis] = rep
+        texts.append(format_table(rep))
+        if out_dir is not None:
+            written = write_outputs(rep, out_dir)
+            texts.append("  wrote " + ", ".join(str(p) for p in written))
+        texts.append(f"  ({rep['runtime_s']:.1f} s)")
+    return reports, "\n".join(texts)
+
+
+def demo(quick: bool = True) -> str:
+    """Run the study (both axis readings; small when `quick`) and return the printed table."""
+    return reproduce(None, quick=quick)[1]
