@@ -38,9 +38,12 @@ then `Faults.sensor_bias` is added. The command read-back reads the *command*, t
 temperature the *actual* state, so stuck valves show as cmd/temperature disagreement.
 
 Randomness: trial t uses only its own key (`jax.random.split(key, n)[t]` in
-`simulate`), split into independent streams per quantity, so chunked simulation with
-the corresponding keys is bit-identical to one call, and `redundant_accel` does not
-change the other readings.
+`simulate`), so chunked simulation with the corresponding keys is bit-identical to
+one call. Each trial makes one standard-normal draw, laid out as 14 force values
+(thrust_1..11, env_x..z) per force draw (1, or `n_substeps` when redrawing), then 31
+sensor noises (cmd 11, temp 11, accel 3, gps 3, accel2 3). The accel2 noise is drawn
+even without `redundant_accel`, so that option leaves the other readings unchanged.
+(One draw rather than a split per quantity: every threefry call is compiled anew.)
 """
 
 from __future__ import annotations
@@ -108,6 +111,11 @@ class SimResult(eqx.Module):
         return self.readings[..., self.sensor_names.index(name)]
 
 
+_FORCE_DRAWS = N_THRUSTERS + 3  # per force draw: thrust_1..11, env_x..z
+_SENSOR_SPLIT = (N_THRUSTERS, N_THRUSTERS, 3, 3, 3)  # cmd, temp, accel, gps, accel2
+_SENSOR_DRAWS = sum(_SENSOR_SPLIT)
+
+
 def simulate_trial(
     params: SpacecraftParams,
     key: Array,
@@ -124,26 +132,26 @@ def simulate_trial(
     def c(x):
         return jnp.asarray(x, dtype)
 
-    k_thrust, k_env, k_cmd, k_temp, k_accel, k_gps, k_accel2 = jax.random.split(key, 7)
     cmd = c(commands)
-    on = jnp.where(stuck_on, c(1.0), jnp.where(stuck_off, c(0.0), cmd))
-    d = c(force_directions(params))  # [11, 3]
+    on = jnp.where(stuck_on, c(1.0), jnp.where(stuck_off, c(0.0), cmd))  # [11]
     noisy = jnp.ones_like(on) if params.off_thruster_noise else on
+    d = c(force_directions(params))  # [11, 3]
     n_sub = params.n_substeps
-    draws = (n_sub,) if params.redraw_forces_per_substep else ()
-
-    def forces(z_thrust, z_env):  # one draw: [11], [3] -> per-thruster and env force
-        thrust = on * c(params.thrust_nominal) + noisy * c(params.thrust_sd) * z_thrust
-        return thrust, thrust[:, None] * d, c(params.env_force_sd) * z_env
-
-    if draws:
-        forces = jax.vmap(forces)
-    thrust, thruster_force, env = forces(
-        jax.random.normal(k_thrust, (*draws, N_THRUSTERS), dtype),
-        jax.random.normal(k_env, (*draws, 3), dtype),
+    n_draws = n_sub if params.redraw_forces_per_substep else 1
+    z = jax.random.normal(key, (n_draws * _FORCE_DRAWS + _SENSOR_DRAWS,), dtype)
+    z_force = z[: n_draws * _FORCE_DRAWS].reshape(n_draws, _FORCE_DRAWS)
+    z_cmd, z_temp, z_accel, z_gps, z_accel2 = jnp.split(
+        z[n_draws * _FORCE_DRAWS :], np.cumsum(_SENSOR_SPLIT)[:-1]
     )
-    total = thruster_force.sum(axis=-2) + env
-    accel = total / c(params.mass)  # [3] or [n_sub, 3]
+
+    # Eqs. 4.1-4.5, one row per draw: [n_draws, ...]
+    thrust = on[None] * c(params.thrust_nominal) + (
+        noisy[None] * c(params.thrust_sd) * z_force[:, :N_THRUSTERS]
+    )
+    thruster_force = thrust[:, :, None] * d[None]
+    env = c(params.env_force_sd) * z_force[:, N_THRUSTERS:]
+    total = thruster_force.sum(axis=1) + env
+    accel = total / c(params.mass)
 
     h = params.dt_sim
 
@@ -151,26 +159,21 @@ def simulate_trial(
         r, v = state
         return (r + v * h + a * (h * h / 2), v + a * h), None
 
-    steps = accel if draws else jnp.broadcast_to(accel, (n_sub, 3))
+    steps = jnp.broadcast_to(accel, (n_sub, 3))
     (position, velocity), _ = jax.lax.scan(step, (c(params.r0), c(params.v0)), steps)
-    if draws:  # truth at the end of the step: the last substep's
-        thrust, thruster_force, env, total, accel = (
-            x[-1] for x in (thrust, thruster_force, env, total, accel)
-        )
-
-    def noise(k, sd, size):
-        return c(sd) * jax.random.normal(k, (size,), dtype)
+    # truth at the end of the step: the last (or only) draw
+    thrust, thruster_force, env, total, accel = (
+        x[-1] for x in (thrust, thruster_force, env, total, accel)
+    )
 
     parts = [
-        cmd + noise(k_cmd, params.cmd_sd, N_THRUSTERS),
-        c(params.temp_off)
-        + c(params.temp_on - params.temp_off) * on
-        + noise(k_temp, params.temp_sd, N_THRUSTERS),
-        accel + noise(k_accel, params.accel_sd, 3),
-        position + noise(k_gps, params.gps_sd, 3),
+        cmd + c(params.cmd_sd) * z_cmd,
+        c(params.temp_off) + c(params.temp_on - params.temp_off) * on + c(params.temp_sd) * z_temp,
+        accel + c(params.accel_sd) * z_accel,
+        position + c(params.gps_sd) * z_gps,
     ]
     if params.redundant_accel:
-        parts.append(accel + noise(k_accel2, params.accel2_sd, 3))
+        parts.append(accel + c(params.accel2_sd) * z_accel2)
     readings = jnp.concatenate(parts) + c(sensor_bias)
     return SimResult(
         on=on,
