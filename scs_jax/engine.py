@@ -45,18 +45,31 @@ class NodeStats(NamedTuple):
 
 
 def _select(src, s_val, s_var, s_ok, mean, var, ok):
-    """The message a node sends one relation: best sensor, else best other-component value."""
-    cands_m = [s_val[i] for i in src.sensors] + [mean[j] for j in src.relations]
-    cands_v = [s_var[i] for i in src.sensors] + [var[j] for j in src.relations]
-    cands_ok = [s_ok[i] for i in src.sensors] + [ok[j] for j in src.relations]
-    if not cands_m:
+    """The message a node sends one relation: best sensor, else best other-component value.
+
+    A chain of elementwise comparisons (the first of equal variances wins) rather than
+    a stack and argmin: candidates are few, and this keeps the XLA graph small.
+    """
+
+    def best(cands):
+        m, v, a = cands[0]
+        for m2, v2, a2 in cands[1:]:
+            take = a2 & (~a | (v2 < v))
+            m, v, a = jnp.where(take, m2, m), jnp.where(take, v2, v), a | a2
+        return m, v, a
+
+    sensors = [(s_val[i], s_var[i], s_ok[i]) for i in src.sensors]
+    others = [(mean[j], var[j], ok[j]) for j in src.relations]
+    if not sensors and not others:
         return jnp.zeros_like(s_var, shape=()), jnp.ones_like(s_var, shape=()), jnp.array(False)
-    m, v, a = jnp.stack(cands_m), jnp.stack(cands_v), jnp.stack(cands_ok)
-    is_sensor = jnp.arange(len(cands_m)) < len(src.sensors)
+    if not others:
+        return best(sensors)
+    if not sensors:
+        return best(others)
     # Sensor preference: propagation stops at a node with a usable reading.
-    eligible = jnp.where(jnp.any(a & is_sensor), a & is_sensor, a)
-    best = jnp.argmin(jnp.where(eligible, v, jnp.inf))  # first of equal variances
-    return m[best], v[best], jnp.any(eligible)
+    ms, vs, a_s = best(sensors)
+    mr, vr, a_r = best(others)
+    return jnp.where(a_s, ms, mr), jnp.where(a_s, vs, vr), a_s | a_r
 
 
 def propagate(model: CompiledModel, readings: Array, suspended: Array) -> Values:
@@ -174,22 +187,33 @@ def _run(model, z, params, suspended, test, table) -> NodeStats:
     return check(m, propagate(m, z, suspended), test, table)
 
 
+def _prepare(model, params, test, dtype):
+    model, params = _cast(model, dtype), _cast(params, dtype)
+    return model, params, threshold_table(model, test, dtype)
+
+
 @eqx.filter_jit
-def _diagnose(model, readings, params, masks, test):
-    dtype = readings.dtype
-    model, params, test = _cast(model, dtype), _cast(params, dtype), test
-    table = threshold_table(model, test, dtype)
+def _detect(model, readings, params, test) -> NodeStats:
+    """NodeStats [batch, n_nodes] with nothing suspended."""
+    model, params, table = _prepare(model, params, test, readings.dtype)
     none = jnp.zeros((model.n_objects,), bool)
+    return jax.vmap(lambda z, p: _run(model, z, p, none, test, table))(readings, params)
 
-    def trial(z, p):
-        nominal = _run(model, z, p, none, test, table)
-        under = jax.vmap(lambda s: _run(model, z, p, s, test, table).reject)(masks)
-        return nominal, ~jnp.any(under, axis=-1)
 
-    nominal, consistent = jax.vmap(trial)(readings, params)
-    detected = jnp.any(nominal.reject, axis=-1)
-    suspects = detected[:, None] & consistent
-    return detected, suspects, jnp.any(suspects, axis=-1), nominal
+@eqx.filter_jit
+def _isolate(model, readings, params, masks, test, chunk=None) -> Array:
+    """[batch, n_masks] bool: every node consistent under that mask.
+
+    `chunk` trials at a time (lax.map) keeps the [chunk, n_masks] intermediates in cache.
+    """
+    model, params, table = _prepare(model, params, test, readings.dtype)
+
+    def trial(zp):
+        z, p = zp
+        reject = jax.vmap(lambda s: _run(model, z, p, s, test, table).reject)(masks)
+        return ~jnp.any(reject, axis=-1)
+
+    return jax.lax.map(trial, (readings, params), batch_size=chunk)
 
 
 def _validate_params(model: CompiledModel, params, batch: int) -> dict:
@@ -228,6 +252,8 @@ def diagnose(
     test: AbstractConsistencyTest | None = None,
     candidates: str | Sequence[str | Sequence[str]] = "singles",
     params: Mapping[str, Mapping[str, Any]] | None = None,
+    compact: bool = True,
+    chunk: int | None = 256,
 ) -> Diagnosis:
     """Detect and isolate faults for a batch of trials (thesis Fig. 8), all at once.
 
@@ -240,8 +266,13 @@ def diagnose(
         test: a consistency test (`ChiSquare`, `FixedThreshold`, `Percent`).
         candidates: "singles", "pairs", or a list of names / tuples of names.
         params: per-trial component fields, {component: {field: [batch, ...]}}.
+        compact: isolate only the detected trials (gathered; identical results). False
+            runs detection and isolation of every trial, two jitted calls, no host sync
+            between them.
+        chunk: trials per step of the isolation loop (None: all at once).
 
-    Compiles once per model, batch shape and candidate count.
+    Detection compiles once per model and batch shape; isolation once per candidate
+    count and power-of-two bucket of detected trials.
     """
     readings = jnp.asarray(readings)
     if not jnp.issubdtype(readings.dtype, jnp.floating):
@@ -259,8 +290,32 @@ def diagnose(
         raise ValueError(f"test must be a consistency test object; got {test!r}.")
     names, masks = candidate_masks(model, candidates)
     p = _validate_params(model, params, readings.shape[0])
-    detected, suspects, isolated, nodes = _diagnose(model, readings, p, jnp.asarray(masks), test)
-    return Diagnosis(detected, suspects, isolated, nodes, names, model.node_names)
+    nodes = _detect(model, readings, p, test)
+    detected = jnp.any(nodes.reject, axis=-1)
+    masks = jnp.asarray(masks)
+    if not compact:
+        suspects = detected[:, None] & _isolate(model, readings, p, masks, test, chunk)
+    else:
+        suspects = _isolate_detected(model, readings, p, masks, test, chunk, detected)
+    return Diagnosis(detected, suspects, jnp.any(suspects, axis=-1), nodes, names,
+                     model.node_names)
+
+
+def _isolate_detected(model, readings, params, masks, test, chunk, detected) -> Array:
+    """Isolation of the detected trials only, gathered into a power-of-two batch.
+
+    Buckets bound recompiles to log2(batch) shapes; padding repeats a detected trial
+    and is dropped. Identical to isolating every trial: an undetected trial has no
+    suspects.
+    """
+    idx = np.flatnonzero(np.asarray(detected))
+    out = np.zeros((readings.shape[0], masks.shape[0]), dtype=bool)
+    if idx.size:
+        size = min(1 << int(np.ceil(np.log2(idx.size))), readings.shape[0])
+        take = jnp.asarray(np.concatenate([idx, np.full(size - idx.size, idx[0])]))
+        sub = jax.tree.map(lambda a: a[take], (readings, params))
+        out[idx] = np.asarray(_isolate(model, *sub, masks, test, chunk))[: idx.size]
+    return jnp.asarray(out)
 
 
 def _pfa_vector(model: CompiledModel, pfa) -> np.ndarray:

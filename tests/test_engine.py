@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from scs_jax.consistency import ChiSquare, FixedThreshold
-from scs_jax.engine import _diagnose, diagnose
+from scs_jax.engine import _detect, _isolate, diagnose
 from scs_jax.examples import adder_gains, adder_gains_readings
 from scs_jax.model import Function, Gain, Model, Sensor
 
@@ -111,15 +111,29 @@ def test_pairs_add_every_pair_of_objects():
 
 def test_no_recompile_for_same_shapes():
     model = adder_gains()
-    traced = eqx.debug.assert_max_traces(_diagnose.__wrapped__, max_traces=1)
-    f = eqx.filter_jit(traced)
     from scs_jax.suspensions import candidate_masks
 
     _, masks = candidate_masks(model)
+    detect = eqx.filter_jit(eqx.debug.assert_max_traces(_detect.__wrapped__, max_traces=1))
+    isolate = eqx.filter_jit(eqx.debug.assert_max_traces(_isolate.__wrapped__, max_traces=1))
     for adder_out in (10.0, 0.0, 3.0):
         r = jnp.asarray(adder_gains_readings(adder_out))
-        f(model, r, {}, jnp.asarray(masks), ChiSquare(jnp.asarray(0.01)))
-        f(model, r, {}, jnp.asarray(masks), ChiSquare(jnp.asarray(0.05)))
+        for pfa in (0.01, 0.05):
+            detect(model, r, {}, ChiSquare(jnp.asarray(pfa)))
+            isolate(model, r, {}, jnp.asarray(masks), ChiSquare(jnp.asarray(pfa)), 256)
+
+
+def test_compacted_isolation_equals_isolating_every_trial():
+    model = adder_gains(sigma=0.1)
+    rng = np.random.default_rng(3)
+    r = adder_gains_readings(10.0).repeat(300, 0) + rng.normal(0, 0.1, (300, 5))
+    r[rng.random(300) < 0.1, 4] += 1.0
+    r[rng.random(300) < 0.05, 0] -= 0.7
+    a = diagnose(model, r, pfa=0.01, compact=True)
+    b = diagnose(model, r, pfa=0.01, compact=False, chunk=None)
+    assert 0 < int(np.sum(a.detected)) < 300
+    np.testing.assert_array_equal(a.suspects, b.suspects)
+    np.testing.assert_array_equal(a.isolated, b.isolated)
 
 
 @pytest.mark.parametrize(
