@@ -66,6 +66,7 @@ __all__ = [
     "reproduce",
     "run_study",
     "sigmas_for",
+    "simulate_trials",
     "write_outputs",
 ]
 
@@ -123,8 +124,10 @@ def optimal_ft_threshold(
     nom = jnp.sort(nominal_ranges)
     fau = jnp.sort(faulty_ranges)
     cand = jnp.sort(jnp.concatenate([nom, fau]))
-    pfa = (nom.size - jnp.searchsorted(nom, cand, side="right")) / nom.size
-    pmd = jnp.searchsorted(fau, cand, side="right") / fau.size
+    dtype = jnp.result_type(nom, fau)
+    n_fa = nom.size - jnp.searchsorted(nom, cand, side="right")
+    pfa = n_fa.astype(dtype) / nom.size
+    pmd = jnp.searchsorted(fau, cand, side="right").astype(dtype) / fau.size
     foms = 1 - (c1 * pfa + c2 * pmd) / (c1 + c2)
     k = jnp.argmax(foms)
     nxt = jnp.searchsorted(cand, cand[k], side="right")
@@ -194,6 +197,27 @@ def _point_key(seed: int, n_values: int, ratio: float) -> Array:
     return jax.random.fold_in(key, int(round(ratio * 1000)))
 
 
+def simulate_trials(
+    ratio: float,
+    bias: float,
+    *,
+    axis: str = "sd-ratio",
+    trials: int = DEFAULT_TRIALS,
+    seed: int = 0,
+    n_values: int = 3,
+    sigma0: float = 1.0,
+) -> tuple[Array, Array]:
+    """The trials `run_study` scores at one point: (D, range), each [4, trials].
+
+    Rows: nominal, faulty (bias on x2), fresh nominal, fresh faulty. D is Eq. 2.8
+    (`node_wls`), the range is FT's max − min.
+    """
+    sig = jnp.asarray(sigmas_for(ratio, axis, n_values, sigma0))
+    # One draw shape for both studies (compiled once); the two-value study uses 2 columns.
+    z = _draw(_point_key(seed, n_values, ratio), trials, max(n_values, 3)).astype(sig.dtype)
+    return _trial_statistics(z, sig, jnp.asarray(bias, sig.dtype))
+
+
 def _simulate_point(
     ratio: float,
     *,
@@ -208,10 +232,9 @@ def _simulate_point(
 ) -> dict[str, Any]:
     sigmas = sigmas_for(ratio, axis, n_values, sigma0)
     scs = expected_point(sigmas, bias, c1, c2)
-    sig = jnp.asarray(sigmas)
-    # One draw shape for both studies (compiled once); the two-value study uses 2 columns.
-    z = _draw(_point_key(seed, n_values, ratio), trials, max(n_values, 3)).astype(sig.dtype)
-    d, rng = _trial_statistics(z, sig, jnp.asarray(bias, sig.dtype))
+    d, rng = simulate_trials(
+        ratio, bias, axis=axis, trials=trials, seed=seed, n_values=n_values, sigma0=sigma0
+    )
     scs_pfa, scs_pmd = _rates(d[0], d[1], scs["threshold"])
     fresh_pfa, fresh_pmd = _rates(d[2], d[3], scs["threshold"])
     t_ft, _ = optimal_ft_threshold(rng[0], rng[1], c1, c2)
@@ -490,7 +513,10 @@ def plot_report(report: dict[str, Any]):
         ax.set(title=title, xlabel=xlabel, ylabel="FOM (Eq. 3.6)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(f"b = {report['bias_sigma0']:.3f} σ0, {report['trials']} + {report['trials']}")
+    fig.suptitle(
+        f"axis {report['axis']}, bias {report['bias_sigma0']:.3f} σ0, {report['trials']} nominal"
+        f" + {report['trials']} faulty trials per point"
+    )
     return fig
 
 
