@@ -118,8 +118,8 @@ def optimal_ft_threshold(
     distinct pooled ranges scores alike. All of them are scored at once from the sorted
     ranges (`searchsorted`), together with "reject everything" (T below every range).
     Returns (T, FOM) with T the midpoint of the best interval (the largest range if the
-    best is to reject nothing; just below the smallest if it is to reject everything);
-    among equal FOMs the smallest threshold wins.
+    best is to reject nothing; just below the smallest if it is to reject everything, which
+    wins only when strictly better); among equal FOMs the smallest threshold wins.
     """
     nom = jnp.sort(nominal_ranges)
     fau = jnp.sort(faulty_ranges)
