@@ -187,26 +187,24 @@ def _run(model, z, params, suspended, test, table) -> NodeStats:
     return check(m, propagate(m, z, suspended), test, table)
 
 
-def _prepare(model, params, test, dtype):
-    model, params = _cast(model, dtype), _cast(params, dtype)
-    return model, params, threshold_table(model, test, dtype)
+_thresholds = eqx.filter_jit(threshold_table)  # shared by every kernel and batch shape
 
 
 @eqx.filter_jit
-def _detect(model, readings, params, test) -> NodeStats:
+def _detect(model, readings, params, test, table) -> NodeStats:
     """NodeStats [batch, n_nodes] with nothing suspended."""
-    model, params, table = _prepare(model, params, test, readings.dtype)
+    model, params = _cast(model, readings.dtype), _cast(params, readings.dtype)
     none = jnp.zeros((model.n_objects,), bool)
     return jax.vmap(lambda z, p: _run(model, z, p, none, test, table))(readings, params)
 
 
 @eqx.filter_jit
-def _isolate(model, readings, params, masks, test, chunk=None) -> Array:
+def _isolate(model, readings, params, masks, test, table, chunk=None) -> Array:
     """[batch, n_masks] bool: every node consistent under that mask.
 
     `chunk` trials at a time (lax.map) keeps the [chunk, n_masks] intermediates in cache.
     """
-    model, params, table = _prepare(model, params, test, readings.dtype)
+    model, params = _cast(model, readings.dtype), _cast(params, readings.dtype)
 
     def trial(zp):
         z, p = zp
@@ -290,18 +288,19 @@ def diagnose(
         raise ValueError(f"test must be a consistency test object; got {test!r}.")
     names, masks = candidate_masks(model, candidates)
     p = _validate_params(model, params, readings.shape[0])
-    nodes = _detect(model, readings, p, test)
+    table = _thresholds(model, test, readings.dtype)
+    nodes = _detect(model, readings, p, test, table)
     detected = jnp.any(nodes.reject, axis=-1)
     masks = jnp.asarray(masks)
     if not compact:
-        suspects = detected[:, None] & _isolate(model, readings, p, masks, test, chunk)
+        suspects = detected[:, None] & _isolate(model, readings, p, masks, test, table, chunk)
     else:
-        suspects = _isolate_detected(model, readings, p, masks, test, chunk, detected)
+        suspects = _isolate_detected(model, readings, p, masks, test, table, chunk, detected)
     return Diagnosis(detected, suspects, jnp.any(suspects, axis=-1), nodes, names,
                      model.node_names)
 
 
-def _isolate_detected(model, readings, params, masks, test, chunk, detected) -> Array:
+def _isolate_detected(model, readings, params, masks, test, table, chunk, detected) -> Array:
     """Isolation of the detected trials only, gathered into a power-of-two batch.
 
     Buckets bound recompiles to log2(batch) shapes; padding repeats a detected trial
@@ -314,7 +313,7 @@ def _isolate_detected(model, readings, params, masks, test, chunk, detected) -> 
         size = min(1 << int(np.ceil(np.log2(idx.size))), readings.shape[0])
         take = jnp.asarray(np.concatenate([idx, np.full(size - idx.size, idx[0])]))
         sub = jax.tree.map(lambda a: a[take], (readings, params))
-        out[idx] = np.asarray(_isolate(model, *sub, masks, test, chunk))[: idx.size]
+        out[idx] = np.asarray(_isolate(model, *sub, masks, test, table, chunk))[: idx.size]
     return jnp.asarray(out)
 
 

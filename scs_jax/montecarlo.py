@@ -180,13 +180,18 @@ def run(
     _, masks = candidate_masks(model, candidates)
     total = Tally()
     bar = Progress(n_trials, "trials", progress)
+    size = min(chunk_size, n_trials)
     for start in range(0, n_trials, chunk_size):
-        index = np.arange(start, min(start + chunk_size, n_trials))
+        n = min(chunk_size, n_trials - start)
+        # The last chunk is padded (repeating its last trial) so every chunk has one
+        # shape and compiles once; padded rows are not counted.
+        index = np.minimum(np.arange(start, start + size), start + n - 1)
         trials = sampler(keys[index], index)
         diag = diagnose(model, trials.readings, params=trials.params, candidates=candidates,
                         **diagnose_kwargs)
-        total = total.merge(tally(diag, trials.faulty, masks))
-        bar.update(index.size)
+        diag = jax.tree.map(lambda a: a[:n], diag)
+        total = total.merge(tally(diag, np.asarray(trials.faulty)[:n], masks))
+        bar.update(n)
     return total
 
 

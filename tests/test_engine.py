@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from scs_jax.consistency import ChiSquare, FixedThreshold
-from scs_jax.engine import _detect, _isolate, diagnose
+from scs_jax.engine import _detect, _isolate, diagnose, threshold_table
 from scs_jax.examples import adder_gains, adder_gains_readings
 from scs_jax.model import Function, Gain, Model, Sensor
 
@@ -119,8 +119,10 @@ def test_no_recompile_for_same_shapes():
     for adder_out in (10.0, 0.0, 3.0):
         r = jnp.asarray(adder_gains_readings(adder_out))
         for pfa in (0.01, 0.05):
-            detect(model, r, {}, ChiSquare(jnp.asarray(pfa)))
-            isolate(model, r, {}, jnp.asarray(masks), ChiSquare(jnp.asarray(pfa)), 256)
+            test = ChiSquare(jnp.asarray(pfa))
+            table = threshold_table(model, test, r.dtype)
+            detect(model, r, {}, test, table)
+            isolate(model, r, {}, jnp.asarray(masks), test, table, 256)
 
 
 def test_compacted_isolation_equals_isolating_every_trial():
