@@ -18,6 +18,7 @@ schedule and its derivatives are checked independently.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from typing import Any, NamedTuple
 
@@ -84,19 +85,88 @@ def _jacobian(fn, x: list[float]) -> list[float]:
     return jac
 
 
-def _label(component: str, rel) -> str:
-    return f"{component}: {', '.join(rel.sources)} -> {rel.target}"
+class _Trial:
+    """One trial: the components with its parameters, their relations, its readings, and
+    the relation evaluations (mean, Jacobian, Q by source values) its suspensions share."""
 
+    def __init__(self, model: CompiledModel, readings, params: Mapping | None = None):
+        comps = list(model.components)
+        for name, fields in (params or {}).items():  # this trial's component fields
+            i = model.component_names.index(name)
+            for field, value in fields.items():
+                comps[i] = eqx.tree_at(lambda c, f=field: getattr(c, f), comps[i],
+                                       np.asarray(value, dtype=float))
+        self.model, self.names = model, [c.name for c in comps]
+        self.readings = np.asarray(readings, dtype=float)
+        self.node = {name: v for v, name in enumerate(model.node_names)}
+        # Every relation of every component, in declaration order, and those into each node.
+        self.relations = [(c, r) for c, comp in enumerate(comps) for r in comp.relations()]
+        self.into: list[list[int]] = [[] for _ in model.node_names]
+        for k, (_, r) in enumerate(self.relations):
+            self.into[self.node[r.target]].append(k)
+        self.cache: dict[tuple, tuple] = {}
 
-def _with_params(model: CompiledModel, params: Mapping[str, Mapping[str, Any]]) -> list:
-    """The components, with one trial's parameter fields replaced."""
-    comps = list(model.components)
-    for name, fields in params.items():
-        i = model.component_names.index(name)
-        for field, value in fields.items():
-            comps[i] = eqx.tree_at(lambda c, f=field: getattr(c, f), comps[i],
-                                   np.asarray(value, dtype=float))
-    return comps
+    def evaluate(self, k: int, x: list[float]) -> tuple[float, list[float], float]:
+        """Relation k at source values x: (mean, ∂fn/∂x, Q)."""
+        if (k, *x) not in self.cache:
+            rel = self.relations[k][1]
+            with jax.enable_x64(True):  # relation functions written with jnp: float64
+                q = _call(rel.q, x) if callable(rel.q) else float(rel.q)
+                self.cache[(k, *x)] = _call(rel.fn, x), _jacobian(rel.fn, x), q
+        return self.cache[(k, *x)]
+
+    def values(self, suspended) -> list[list[Value]]:
+        """Steps 0–1 of Fig. 8 under one suspension; see `propagate`."""
+        model, relations, into = self.model, self.relations, self.into
+        suspended = np.asarray(suspended, dtype=bool)
+        comp_off, sensor_off = suspended[: len(self.names)], suspended[len(self.names):]
+        sigma = np.asarray(model.sensor_sigma, dtype=float)
+
+        # 0. Place sensor data: a suspended sensor's reading is ignored, a NaN one is absent.
+        sensed: list[list[Value]] = [[] for _ in model.node_names]
+        for s, name in enumerate(model.sensor_names):
+            if not sensor_off[s] and np.isfinite(self.readings[s]):
+                sensed[model.sensor_node[s]].append(
+                    Value(float(self.readings[s]), float(sigma[s]) ** 2, f"sensor {name}"))
+        messages: dict[int, Value | None] = {}
+
+        def lowest(values):  # the first of equal variances wins
+            return min(values, key=lambda m: m.variance, default=None)
+
+        def node_to(u: int, reader: int, path: tuple[int, ...]) -> Value | None:
+            """What node u sends a relation of component `reader`: sensor preference,
+            else the best message from another component (never back into its source)."""
+            if sensed[u]:
+                return lowest(sensed[u])
+            others = (message(k, path) for k in into[u] if relations[k][0] != reader)
+            return lowest(m for m in others if m is not None)
+
+        def message(k: int, path: tuple[int, ...] = ()) -> Value | None:
+            """Relation k's message to its target (None: unavailable), sources first."""
+            if k in messages:
+                return messages[k]
+            if k in path:
+                loop = " => ".join(self.label(j) for j in (*path[path.index(k):], k))
+                raise ValueError(f"Propagation loop: {loop}")
+            c, rel = relations[k]
+            sources = [node_to(self.node[u], c, (*path, k)) for u in rel.sources]
+            if comp_off[c] or any(s is None for s in sources):
+                messages[k] = None
+                return None
+            mean, jac, q = self.evaluate(k, [s.value for s in sources])
+            # Eq. 3.1: Σ_out = A Σ_in Aᵀ + Q, independent sources.
+            variance = sum(j**2 * s.variance for j, s in zip(jac, sources, strict=True)) + q
+            messages[k] = Value(mean, variance, self.label(k))
+            return messages[k]
+
+        for k in range(len(relations)):
+            message(k)
+        return [sensed[v] + [messages[k] for k in into[v] if messages[k] is not None]
+                for v in range(len(model.node_names))]
+
+    def label(self, k: int) -> str:
+        c, rel = self.relations[k]
+        return f"{self.names[c]}: {', '.join(rel.sources)} -> {rel.target}"
 
 
 def propagate(
@@ -115,95 +185,34 @@ def propagate(
     Returns, per node: its unsuspended finite sensor readings (declaration order), then
     every available relation message into it (declaration order).
     """
-    readings = np.asarray(readings, dtype=float)
-    suspended = np.asarray(suspended, dtype=bool)
-    comps = _with_params(model, params or {})
-    node = {name: v for v, name in enumerate(model.node_names)}
-    comp_off, sensor_off = suspended[: len(comps)], suspended[len(comps):]
-    sigma = np.asarray(model.sensor_sigma, dtype=float)
-
-    # 0. Place sensor data: a suspended sensor's reading is ignored, a NaN one is absent.
-    sensed: list[list[Value]] = [[] for _ in model.node_names]
-    for s, name in enumerate(model.sensor_names):
-        if not sensor_off[s] and np.isfinite(readings[s]):
-            sensed[model.sensor_node[s]].append(
-                Value(float(readings[s]), float(sigma[s]) ** 2, f"sensor {name}"))
-
-    # Every relation of every component, in declaration order, and the ones into each node.
-    relations = [(c, r) for c, comp in enumerate(comps) for r in comp.relations()]
-    into: list[list[int]] = [[] for _ in model.node_names]
-    for k, (_, r) in enumerate(relations):
-        into[node[r.target]].append(k)
-    messages: dict[int, Value | None] = {}
-
-    def lowest(values):  # the first of equal variances wins
-        return min(values, key=lambda m: m.variance, default=None)
-
-    def node_to(u: int, reader: int, path: tuple[int, ...]) -> Value | None:
-        """What node u sends a relation of component `reader`: sensor preference, else
-        the best message from another component (never back into its source)."""
-        if sensed[u]:
-            return lowest(sensed[u])
-        others = (message(k, path) for k in into[u] if relations[k][0] != reader)
-        return lowest(m for m in others if m is not None)
-
-    def message(k: int, path: tuple[int, ...] = ()) -> Value | None:
-        """Relation k's message to its target, or None when unavailable."""
-        if k in messages:
-            return messages[k]
-        c, rel = relations[k]
-        if k in path:
-            loop = [_label(comps[relations[j][0]].name, relations[j][1]) for j in path]
-            raise ValueError(f"Propagation loop: {' => '.join(loop)}")
-        sources = [node_to(node[u], c, (*path, k)) for u in rel.sources]
-        if comp_off[c] or any(s is None for s in sources):
-            messages[k] = None
-            return None
-        x = [s.value for s in sources]
-        jac = _jacobian(rel.fn, x)
-        q = _call(rel.q, x) if callable(rel.q) else float(rel.q)
-        # Eq. 3.1: Σ_out = A Σ_in Aᵀ + Q, independent sources.
-        variance = sum(j**2 * s.variance for j, s in zip(jac, sources, strict=True)) + q
-        messages[k] = Value(_call(rel.fn, x), variance, _label(comps[c].name, rel))
-        return messages[k]
-
-    with jax.enable_x64(True):  # relation functions written with jnp compute in float64
-        for k in range(len(relations)):
-            message(k)
-    return [sensed[v] + [messages[k] for k in into[v] if messages[k] is not None]
-            for v in range(len(model.node_names))]
+    return _Trial(model, readings, params).values(suspended)
 
 
 def node_wls(values: list[Value]) -> tuple[float, float, float]:
-    """(x̂, var x̂, D) at one node (SPEC §1, H = 1); exact values (σ² = 0) fix x̂."""
-    z = np.array([v.value for v in values])
-    s2 = np.array([v.variance for v in values])
-    exact = s2 == 0
-    w = 1.0 / s2[~exact]
-    if len(z) == 0:
+    """(x̂, var x̂, D) at one node (SPEC §1, H = 1); exact values (σ² = 0) fix x̂.
+
+    Exact values that disagree (by more than rounding) give D = inf. No values: x̂ is
+    unknown (NaN, variance inf).
+    """
+    exact = [v.value for v in values if v.variance == 0]
+    noisy = [(v.value, 1.0 / v.variance) for v in values if v.variance != 0]
+    if not values:
         return np.nan, np.inf, 0.0
-    if exact.any():
-        x_hat, var_hat = float(np.mean(z[exact])), 0.0
+    if exact:
+        x_hat, var_hat = sum(exact) / len(exact), 0.0
     else:
-        x_hat, var_hat = float(np.sum(w * z) / np.sum(w)), float(1.0 / np.sum(w))
-    d = float(np.sum(w * (z[~exact] - x_hat) ** 2))
-    tol = EXACT_TOL * np.finfo(float).eps * np.max(np.abs(z[exact]), initial=1.0)
-    if exact.sum() >= 2 and np.ptp(z[exact]) > tol:
-        d = np.inf  # exact values that disagree: always a fault
+        w_sum = sum(w for _, w in noisy)
+        x_hat, var_hat = sum(w * z for z, w in noisy) / w_sum, 1.0 / w_sum
+    d = sum(w * (z - x_hat) ** 2 for z, w in noisy)
+    tol = EXACT_TOL * np.finfo(float).eps * max([1.0] + [abs(z) for z in exact])
+    if len(exact) >= 2 and max(exact) - min(exact) > tol:
+        d = np.inf
     return x_hat, var_hat, d
 
 
-def _statistic(test, values: list[Value]) -> float:
-    if isinstance(test, ChiSquare):
-        return node_wls(values)[2]
-    z = np.array([v.value for v in values])
-    spread = float(np.ptp(z)) if len(z) >= 2 else 0.0
-    if isinstance(test, FixedThreshold):
-        return spread
-    mean = abs(float(np.mean(z))) if len(z) else 0.0  # Percent: 100 · range / |plain mean|
-    if mean == 0:
-        return np.inf if spread > 0 else 0.0
-    return 100 * spread / mean
+@functools.cache
+def _chi2_threshold(pfa: float, dof: int) -> float:
+    return float(scipy.stats.chi2.isf(pfa, dof))  # Eq. 2.13
 
 
 def _at_node(param, v: int) -> float:
@@ -212,19 +221,24 @@ def _at_node(param, v: int) -> float:
     return float(a if a.ndim == 0 else a[v])
 
 
-def _threshold(test, dof: int, v: int) -> float:
-    if isinstance(test, ChiSquare):  # Eq. 2.13, per node and dof
-        return float(scipy.stats.chi2.isf(_at_node(test.pfa, v), max(dof, 1)))
-    return _at_node(test.threshold_value, v)
-
-
-def check(model: CompiledModel, values: list[list[Value]], test) -> list[tuple]:
+def check(values: list[list[Value]], test) -> list[tuple]:
     """Step 2 of Fig. 8: per node (reject, statistic, dof, threshold, x̂, var x̂)."""
     out = []
     for v, vals in enumerate(values):
         dof = max(len(vals) - 1, 0)
-        stat, thr = _statistic(test, vals), _threshold(test, dof, v)
-        x_hat, var_hat, _ = node_wls(vals)
+        x_hat, var_hat, d = node_wls(vals)
+        z = [u.value for u in vals]
+        spread = max(z) - min(z) if len(z) >= 2 else 0.0
+        if isinstance(test, ChiSquare):
+            stat, thr = d, _chi2_threshold(_at_node(test.pfa, v), max(dof, 1))
+        elif isinstance(test, FixedThreshold):
+            stat, thr = spread, _at_node(test.threshold_value, v)
+        elif isinstance(test, Percent):  # 100 · range / |plain mean|
+            mean = abs(sum(z) / len(z)) if z else 0.0
+            stat = 100 * spread / mean if mean > 0 else (np.inf if spread > 0 else 0.0)
+            thr = _at_node(test.threshold_value, v)
+        else:
+            raise ValueError(f"test must be ChiSquare, FixedThreshold or Percent; got {test!r}.")
         out.append((dof >= 1 and stat > thr, stat, dof, thr, x_hat, var_hat))
     return out
 
@@ -265,13 +279,14 @@ def diagnose(
     suspects = np.zeros((batch, len(names)), dtype=bool)
     nodes = []
     for b in range(batch):
-        trial = {c: {f: np.asarray(v)[b] for f, v in fs.items()} for c, fs in params.items()}
-        nominal = check(model, propagate(model, readings[b], nothing, trial), test)
+        trial = _Trial(model, readings[b],
+                       {c: {f: np.asarray(v)[b] for f, v in fs.items()} for c, fs in params.items()})
+        nominal = check(trial.values(nothing), test)
         nodes.append(nominal)
         detected[b] = any(row[0] for row in nominal)
         if detected[b]:
             for i, mask in enumerate(masks):
-                under = check(model, propagate(model, readings[b], mask, trial), test)
+                under = check(trial.values(mask), test)
                 suspects[b, i] = not any(row[0] for row in under)
     cols = np.array(nodes, dtype=object).reshape(batch, model.n_nodes, 6)
     dtypes = (bool, float, np.int32, float, float, float)

@@ -1,0 +1,228 @@
+"""The jitted engine against the plain per-trial reference, on random models.
+
+`tests/strategies.py` grows random loop-free models (gain chains, trees, 2–3-input
+adders, linear and user-function components with forward and reverse relations, several
+sensors per node, some exact, random groups, per-trial parameters) and simulates their
+readings with random faults and missing values. Engine (float64, jacfwd) and reference
+(NumPy, finite differences) must agree exactly on detected / suspects / isolated / dof
+and reject, and on every node statistic to RTOL, ATOL (inf where inf).
+
+Tolerance: the reference's central differences give Jacobians to ~1e-10 relative, so
+variances and D agree to ~1e-10 (worst seen ~2e-10 over 60 models); RTOL = ATOL = 1e-9.
+A decision may legitimately differ only where a statistic lies within that tolerance of
+its threshold in some suspension; such trials are excluded and counted (expect none).
+
+Each model costs one engine compile (seconds on a 2-core machine) per consistency test,
+so a moderate number of models carries a large batch of trials each. Set
+SCS_REFERENCE_MODELS (default 12) for a longer sweep.
+"""
+
+import functools
+import os
+
+import equinox as eqx
+import jax
+import numpy as np
+import pytest
+from strategies import random_case
+
+from scs_jax import engine, reference
+from scs_jax.consistency import ChiSquare, FixedThreshold, Percent
+from scs_jax.examples.adder_gains import adder_gains, adder_gains_readings
+from scs_jax.model import Gain, Model, Sensor
+from scs_jax.suspensions import candidate_masks
+
+TOPOLOGIES = int(os.environ.get("SCS_REFERENCE_TOPOLOGIES", 6))
+VARIANTS = int(os.environ.get("SCS_REFERENCE_VARIANTS", 6))
+BATCH = 32
+RTOL = ATOL = 1e-9
+MAX_EXCLUDED = 1  # per model and test; see `_near_threshold`
+
+
+@functools.cache
+def _case(topology: int, variant: int = 0):
+    case = random_case(topology, variant, batch=BATCH)
+    return case, case.declared.build()
+
+
+def _near_threshold(model, case, trial: int, test, candidates) -> bool:
+    """Whether some node's statistic lies within tolerance of its threshold, in the
+    unsuspended run or under some candidate, for the reference (a decision boundary)."""
+    _, masks = candidate_masks(model, candidates)
+    params = {c: {f: v[trial] for f, v in fs.items()} for c, fs in case.params.items()}
+    t = reference._Trial(model, case.readings[trial], params)
+    for mask in [np.zeros(model.n_objects, bool), *masks]:
+        for _, stat, _, thr, _, _ in reference.check(t.values(mask), test):
+            if np.isfinite(stat) and abs(stat - thr) <= RTOL * max(abs(thr), 1.0) + ATOL:
+                return True
+    return False
+
+
+def assert_equivalent(model, case, eng, ref, test, candidates="singles") -> int:
+    """Assert engine == reference; returns the number of excluded (boundary) trials."""
+    assert eng.candidate_names == ref.candidate_names
+    e = jax.tree.map(np.asarray, tuple(eng.nodes))
+    e = type(ref.nodes)(*e)
+    np.testing.assert_array_equal(e.dof, ref.nodes.dof)
+    np.testing.assert_array_equal(np.isinf(e.statistic), np.isinf(ref.nodes.statistic))
+    fin = np.isfinite(ref.nodes.statistic)
+    np.testing.assert_allclose(e.statistic[fin], ref.nodes.statistic[fin], rtol=RTOL, atol=ATOL)
+    np.testing.assert_allclose(e.threshold, ref.nodes.threshold, rtol=RTOL)
+    # x̂ moves with the weights' rounding by at most ~RTOL · sqrt(D · var x̂) (Cauchy–Schwarz).
+    seen = np.isfinite(ref.nodes.estimate)  # nodes with at least one value
+    x_e, x_r = e.estimate[seen], ref.nodes.estimate[seen]
+    slack = np.sqrt(np.where(fin, ref.nodes.statistic, 0.0)[seen] * ref.nodes.variance[seen])
+    bad = np.abs(x_e - x_r) > RTOL * (np.abs(x_r) + 10 * slack) + ATOL
+    assert not bad.any(), f"estimates differ: engine {x_e[bad]}, reference {x_r[bad]}"
+    np.testing.assert_allclose(e.variance[seen], ref.nodes.variance[seen], rtol=RTOL, atol=0)
+
+    rows = np.asarray(eng.detected) != ref.detected
+    rows |= np.any(e.reject != ref.nodes.reject, axis=1)
+    rows |= np.any(np.asarray(eng.suspects) != ref.suspects, axis=1)
+    rows |= np.asarray(eng.isolated) != ref.isolated
+    excluded = 0
+    for t in np.flatnonzero(rows):
+        if not _near_threshold(model, case, t, test, candidates):
+            raise AssertionError(
+                f"trial {t} ({case.faults[t]}): engine detected={bool(eng.detected[t])} "
+                f"suspects={eng.suspect_names(t)}; reference detected={bool(ref.detected[t])} "
+                f"suspects={ref.suspect_names(t)}"
+            )
+        excluded += 1
+    EXCLUDED.append(excluded)
+    return excluded
+
+
+EXCLUDED: list[int] = []  # per comparison: trials excluded at a decision boundary
+
+
+def _compare(topology, variant, test_of, candidates="singles", **kw):
+    case, model = _case(topology, variant)
+    test = test_of(case)
+    eng = engine.diagnose(model, case.readings, test=test, params=case.params,
+                          candidates=candidates, **kw)
+    ref = reference.diagnose(model, case.readings, test=test, params=case.params,
+                             candidates=candidates)
+    assert assert_equivalent(model, case, eng, ref, test, candidates) <= MAX_EXCLUDED
+    return ref
+
+
+def _chi_square(case):
+    return ChiSquare(case.pfa)
+
+
+@pytest.mark.parametrize("topology", range(TOPOLOGIES))
+def test_random_models_chi_square(topology):
+    detected = []
+    for variant in range(VARIANTS):
+        detected.append(_compare(topology, variant, _chi_square, compact=False).detected)
+    detected = np.concatenate(detected)
+    assert detected.any() and not detected.all(), "a dull topology: tune the generator"
+
+
+@pytest.mark.parametrize("topology", range(min(TOPOLOGIES, 2)))
+def test_random_models_fixed_threshold(topology):
+    for variant in range(VARIANTS):
+        _compare(topology, variant, lambda c: FixedThreshold(c.ft), compact=False)
+
+
+def test_random_models_percent():
+    for variant in range(2):
+        _compare(0, variant, lambda c: Percent(c.percent), compact=False)
+
+
+def test_per_node_pfa_dict_and_compacted_isolation():
+    case, model = _case(0)
+    pfa = dict(zip(model.node_names[::2], case.pfa[::2], strict=True))  # others: 0.01
+    eng = engine.diagnose(model, case.readings, pfa=pfa, params=case.params)
+    ref = reference.diagnose(model, case.readings, pfa=pfa, params=case.params)
+    test = ChiSquare(np.array([pfa.get(n, 0.01) for n in model.node_names]))
+    assert assert_equivalent(model, case, eng, ref, test) <= MAX_EXCLUDED
+
+
+def test_random_model_pairs_and_custom_candidates():
+    _, model = _case(1)
+    rng = np.random.default_rng(0)
+    objs = list(model.object_names)
+    custom = [objs[0], tuple(rng.choice(objs, 2, replace=False)), *model.group_names]
+    for candidates in ("pairs", custom):
+        _compare(1, 0, _chi_square, candidates, compact=False)
+
+
+def test_nan_in_one_trial_changes_nothing_in_the_others():
+    case, model = _case(0)
+    test = ChiSquare(case.pfa)  # the shapes compiled above
+    base = engine.diagnose(model, case.readings, test=test, params=case.params, compact=False)
+    readings = case.readings.copy()
+    readings[0, :] = np.nan
+    readings[1, np.flatnonzero(np.isfinite(readings[1]))[0]] = np.nan
+    other = engine.diagnose(model, readings, test=test, params=case.params, compact=False)
+    rest = slice(2, None)
+    for name in ("detected", "suspects", "isolated"):
+        np.testing.assert_array_equal(np.asarray(getattr(base, name))[rest],
+                                      np.asarray(getattr(other, name))[rest])
+    for x, y in zip(base.nodes, other.nodes, strict=True):
+        np.testing.assert_array_equal(np.asarray(x)[rest], np.asarray(y)[rest])
+    assert not bool(other.detected[0])  # nothing at all was read
+
+
+def test_missing_sensor_diagnoses_as_the_model_without_it():
+    case, model = _case(0)
+    grouped = {m for g in case.declared.groups for m in g.members}
+    gone = next(s for s in case.declared.sensors if s.name not in grouped)
+    j = model.sensor_names.index(gone.name)
+    d = case.declared
+    without = Model(d.components, [s for s in d.sensors if s != gone], d.groups, d.nodes).build()
+    with_nan = case.readings.copy()
+    with_nan[:, j] = np.nan
+    dropped = np.delete(case.readings, j, axis=1)
+    test = ChiSquare(case.pfa)
+    keep = [i for i, n in enumerate(model.candidate_names) if n != gone.name]
+    for impl in (engine, reference):
+        kw = {"compact": False} if impl is engine else {}
+        a = impl.diagnose(model, with_nan, test=test, params=case.params, **kw)
+        b = impl.diagnose(without, dropped, test=test, params=case.params, **kw)
+        np.testing.assert_array_equal(a.detected, b.detected)
+        np.testing.assert_array_equal(np.asarray(a.suspects)[:, keep], b.suspects)
+        absent = model.candidate_names.index(gone.name)
+        assert not np.any(np.asarray(a.suspects)[:, absent])  # suspending it changes nothing
+        for x, y in zip(a.nodes, b.nodes, strict=True):
+            np.testing.assert_array_equal(x, y)
+
+
+def test_loopy_model_is_rejected_by_build_and_by_the_reference():
+    sensors = [Sensor("su", "u", 0.1), Sensor("sm", "m", 0.1)]
+    loopy = Model([Gain("g1", "u", "m", k=2.0), Gain("g2", "u", "m", k=3.0)], sensors)
+    with pytest.raises(ValueError, match=r"Propagation loop: .*g1.*g2|Propagation loop: .*g2.*g1"):
+        loopy.build()
+    # The reference finds the same loop on its own: swap a loop into a built model.
+    model = Model([Gain("g1", "u", "m", k=2.0), Gain("g2", "u", "w", k=3.0)],
+                  [*sensors, Sensor("sw", "w", 0.1)]).build()
+    looped = eqx.tree_at(lambda m: m.components[1], model, Gain("g2", "u", "m", k=3.0))
+    with pytest.raises(ValueError, match="Propagation loop: .*g1: u -> m"):
+        reference.propagate(looped, np.full(3, np.nan), np.zeros(5, bool))
+
+
+@pytest.mark.parametrize("impl", [engine, reference], ids=["engine", "reference"])
+def test_adder_gains_figs_4_to_7(impl):
+    model = adder_gains()
+    nominal = impl.diagnose(model, adder_gains_readings(10.0), pfa=0.01)
+    assert not bool(nominal.detected[0])
+    fault = impl.diagnose(model, adder_gains_readings(0.0), pfa=0.01)
+    assert bool(fault.detected[0]) and bool(fault.isolated[0])
+    assert set(fault.suspect_names(0)) == {"adder", "s_sensor"}  # both gains exonerated
+    values = reference.propagate(model, adder_gains_readings(0.0)[0], np.zeros(8, bool))
+    at_m = values[model.node_index("m")]
+    assert [v.origin for v in at_m] == ["sensor m_sensor", "gain_1: u -> m", "adder: s, n -> m"]
+    np.testing.assert_allclose([v.value for v in at_m], [2.0, 2.0, -8.0])
+    np.testing.assert_allclose([v.variance for v in at_m], [1e-4, 4e-4, 2e-4], rtol=1e-9)
+
+
+@pytest.mark.xfail(strict=True, reason="engine reports estimate 0, variance 0 (as if exact) "
+                   "at a node with no values; var(x̂) = 1/Σw is inf there (parity.node_wls)")
+def test_node_without_values_has_unknown_estimate():
+    model = Model([Gain("g", "u", "m", k=2.0)], [Sensor("sm", "m", 0.1)]).build()
+    d = engine.diagnose(model, np.array([[np.nan]]))
+    ref = reference.diagnose(model, np.array([[np.nan]]))
+    assert np.isnan(ref.nodes.estimate).all() and np.isinf(ref.nodes.variance).all()
+    assert np.isinf(np.asarray(d.nodes.variance)).all()
