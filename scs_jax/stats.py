@@ -50,7 +50,7 @@ def _check(name: str, x, ok, expected: str) -> None:
         return
     good = np.broadcast_to(ok(v), v.shape)
     if not good.all():
-        raise ValueError(f"{name} must {expected}; got {v[~good].flat[0]!r}")
+        raise ValueError(f"{name} must {expected}; got {v[~good].flat[0].item()!r}")
 
 
 def _check_pfa(x, name="pfa", closed=False):
@@ -61,7 +61,7 @@ def _check_pfa(x, name="pfa", closed=False):
 
 
 def _check_dof(dof):
-    _check("dof", dof, lambda v: v >= 1, "be at least 1")
+    _check("dof", dof, lambda v: (v >= 1) & np.isfinite(v), "be finite and at least 1")
 
 
 def _check_lam(lam):
@@ -129,7 +129,7 @@ def _chi2_sf_scalar(x, k):
 def _initial_y(p, a):
     """Starting point y = T/2 for the Halley iterations, within a few percent of the root."""
     z = -ndtri(p)
-    c = 2 / (9 * a * 2)
+    c = 1 / (9 * a)  # 2 / (9 dof)
     t = 1 - c + z * jnp.sqrt(c)
     y_wh = a * jnp.maximum(t, 0) ** 3  # Wilson–Hilferty
     # Far upper tail, where Wilson–Hilferty overshoots into gammaincc underflow:
@@ -191,8 +191,7 @@ def chi2_threshold(pfa, dof) -> jax.Array:
     Differentiable in both, via implicit differentiation (dT/dpfa = −1/pdf(T)).
 
     Accuracy against `scipy.stats.chi2.isf`, relative, over pfa 1e-9…0.5, dof 1…60:
-    2e-14 in float64 (and 2e-13 over pfa 1e-300…1 − 1e-15, dof up to 1e4);
-    4e-6 in float32.
+    1.5e-14 in float64 (2e-13 over pfa 1e-300…1 − 1e-15, dof 1…1e4); 3e-6 in float32.
     """
     _check_pfa(pfa)
     _check_dof(dof)
@@ -203,7 +202,8 @@ def chi2_sf(x, dof) -> jax.Array:
     """Chi-square survival function P(χ²_dof > x) = Q(dof/2, x/2) (Eq. 2.11).
 
     `x` (any real; x ≤ 0 gives 1, +inf gives 0) and `dof` ≥ 1 broadcast together.
-    Accuracy is that of `jax.scipy.special.gammaincc`: ~1e-14 relative in float64.
+    Accuracy is that of `jax.scipy.special.gammaincc`, relative to scipy over dof 1…60:
+    3e-14 in float64 (values ≥ 1e-300), 1e-5 in float32 (values ≥ 1e-30).
     """
     _check_dof(dof)
     return _chi2_sf_v(*_broadcast(_dtype(x, dof), x=x, dof=dof))
@@ -298,11 +298,12 @@ def ncx2_cdf(x, dof, lam) -> jax.Array:
     and `lam` ≥ 0 (+inf gives 0) broadcast together. λ = 0 is the central CDF.
     Differentiable in all three (d/dx and d/dλ in closed form: pdfs of the mixture).
 
-    Accuracy, relative, both tails, wherever the CDF is ≥ 1e-300: 4e-13 in float64 against
-    `scipy.stats.ncx2.cdf` for λ ≤ 200, dof 1…60; for λ up to 2000 it agrees with an
-    exhaustive float64 sum to 1e-12 (scipy itself loses digits in the far lower tail there).
-    Above λ ≈ 400 the window truncates the upper-tail mixture: still ≤ 1e-8 absolute.
-    float32: 2e-4 (log-space terms of magnitude ~10³ at large λ lose float32 digits).
+    Accuracy, relative, in both tails wherever the CDF is ≥ 1e-300, dof 1…60: 3e-13 in
+    float64 against `scipy.stats.ncx2.cdf` for λ 0…200; 1e-12 against an exhaustive sum
+    for λ ≤ 700 (scipy itself loses digits in the far lower tail there); 4e-9 at λ = 1000.
+    Beyond, the window truncates the mixture, in the bulk first (λ = 2000: 4e-5 near the
+    mean, 5e-8 below 0.9 × mean). float32, λ ≤ 200, CDF ≥ 1e-30: 8e-5 (the log-space
+    terms reach ~10³, where float32 keeps few digits).
     """
     _check_dof(dof)
     _check_lam(lam)
@@ -379,7 +380,8 @@ def expected_pmd(pfa, dof, lam) -> jax.Array:
     """Expected P(MD) of a fault with noncentrality `lam` at false-alarm rate `pfa` (Eq. 3.3).
 
     ncx2_cdf(chi2_threshold(pfa, dof), dof, lam); arguments broadcast together.
-    Differentiable in pfa (and lam, dof). Accuracy as `ncx2_cdf`.
+    Differentiable in pfa (and lam, dof). Relative accuracy against scipy over pfa
+    1e-9…0.5, dof 1…60, λ ≤ 200: 2.3e-13 in float64, 1e-4 in float32.
     """
     _check_pfa(pfa)
     _check_dof(dof)
@@ -410,7 +412,8 @@ def _optimal_pfa(k, lam, c1, c2):
     def bisect(_, bracket):
         lo, hi = bracket
         mid = (lo + hi) / 2
-        right = _ncx2_log_lr(mid, k, lam) <= log_ratio
+        # λ = inf: LR -> 0 at every finite T, so always move to larger T
+        right = (_ncx2_log_lr(mid, k, lam) <= log_ratio) | (lam == jnp.inf)
         return jnp.where(right, mid, lo), jnp.where(right, hi, mid)
 
     pfa_range = jnp.array([_PFA_MAX, _PFA_MIN], k.dtype)
@@ -431,7 +434,8 @@ def optimal_pfa(dof, lam, c1=1.0, c2=1.0) -> jax.Array:
     nearer end is returned; λ = 0 with c1 = c2 makes every pfa tie (FOM = 1/2): returns
     1e-12, the smallest pfa; c2 = 0 gives 1e-12, c1 = 0 gives 0.5.
 
-    dof ≥ 1, lam ≥ 0, c1, c2 ≥ 0 (not both 0) broadcast together. Not differentiable.
+    dof ≥ 1, lam ≥ 0 (+inf gives 1e-12), c1, c2 ≥ 0 (not both 0) broadcast together.
+    float32 agrees with float64 to 1.4e-5 relative. Not differentiable.
     """
     _check_dof(dof)
     _check_lam(lam)

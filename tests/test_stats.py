@@ -82,7 +82,7 @@ def test_chi2_threshold_float32():
     p, k = P_GRID.astype(np.float32), K_GRID.astype(np.float32)
     t = chi2_threshold(p, k)
     assert t.dtype == jnp.float32
-    # float32 gammaincc limits it; measured 4e-6 over this grid
+    # float32 gammaincc limits it; measured 3e-6 over this grid
     assert max_rel_err(t, st.chi2.isf(p.astype(np.float64), k)) <= 1e-5
 
 
@@ -163,7 +163,7 @@ def test_ncx2_cdf_float32(ncx2_grid):
     ok = ref >= 1e-30  # float32 underflows below ~1e-38
     out = ncx2_cdf(x[ok], dof[ok], lam[ok])
     assert out.dtype == jnp.float32
-    assert max_rel_err(out, ref[ok]) <= 1e-3  # measured 2e-4
+    assert max_rel_err(out, ref[ok]) <= 3e-4  # measured 8e-5
 
 
 def test_ncx2_cdf_edges():
@@ -180,37 +180,38 @@ def test_chi2_threshold_grad_matches_finite_difference(pfa, dof):
     fd = central_diff(lambda p: chi2_threshold(p, dof), pfa, 1e-5 * pfa)
     np.testing.assert_allclose(grad, fd, rtol=1e-6)
     np.testing.assert_allclose(grad, -1 / st.chi2.pdf(st.chi2.isf(pfa, dof), dof), rtol=1e-10)
-    k = dof + 0.5  # a real dof, so the difference stays inside dof >= 1
-    grad_dof = jax.grad(chi2_threshold, 1)(pfa, k)
-    np.testing.assert_allclose(
-        grad_dof, central_diff(lambda k: chi2_threshold(pfa, k), k, 1e-4), rtol=1e-6
-    )
-
-
-@pytest.mark.parametrize(("pfa", "dof", "lam"), [(1e-4, 1, 30.0), (0.01, 2, 10.0), (0.1, 20, 5.0)])
-def test_expected_pmd_grad_matches_finite_difference(pfa, dof, lam):
-    grad = jax.grad(expected_pmd)(pfa, dof, lam)
-    fd = central_diff(lambda p: expected_pmd(p, dof, lam), pfa, 1e-5 * pfa)
-    np.testing.assert_allclose(grad, fd, rtol=1e-5)
-    assert grad < 0
 
 
 @pytest.mark.parametrize(
     ("x", "dof", "lam"), [(0.5, 1, 0.0), (3.0, 2, 0.0), (10.0, 3, 20.0), (40.0, 30, 100.0)]
 )
 def test_ncx2_cdf_grads_match_finite_difference(x, dof, lam):
-    gx, gk, gl = jax.grad(ncx2_cdf, (0, 1, 2))(x, float(dof), lam)
+    gx, gl = jax.grad(ncx2_cdf, (0, 2))(x, dof, lam)
     np.testing.assert_allclose(gx, central_diff(lambda t: ncx2_cdf(t, dof, lam), x, 1e-5), 1e-6)
-    if dof > 1:
-        fd_dof = central_diff(lambda k: ncx2_cdf(x, k, lam), float(dof), 1e-5)
-        np.testing.assert_allclose(gk, fd_dof, rtol=1e-6)
-    # at λ = 0 only one-sided differences exist; the closed form is −χ²pdf(x | dof + 2)
-    h = 1e-6
-    fd_lam = central_diff(lambda m: ncx2_cdf(x, dof, m), lam, h) if lam > 0 else None
-    if fd_lam is None:
-        fd_lam = (ncx2_cdf(x, dof, h) - ncx2_cdf(x, dof, 0.0)) / h
+    # dF/dλ = −χ²pdf(x | dof + 2, λ); at λ = 0 only a one-sided difference exists
+    if lam > 0:
+        fd_lam = central_diff(lambda m: ncx2_cdf(x, dof, m), lam, 1e-6)
+    else:
+        fd_lam = (ncx2_cdf(x, dof, 1e-6) - ncx2_cdf(x, dof, 0.0)) / 1e-6
         np.testing.assert_allclose(gl, -st.chi2.pdf(x, dof + 2), rtol=1e-12)
     np.testing.assert_allclose(gl, fd_lam, rtol=1e-5)
+
+
+@pytest.mark.parametrize(
+    ("pfa", "dof", "lam"), [(1e-4, 1.5, 30.0), (0.01, 2.0, 10.0), (0.1, 20.0, 5.0), (0.7, 4.0, 1.0)]
+)
+def test_expected_pmd_grads_match_finite_difference(pfa, dof, lam):
+    # a real dof: its gradient runs through both chi2_threshold's and ncx2_cdf's dof rules
+    g_pfa, g_dof, g_lam = jax.grad(expected_pmd, (0, 1, 2))(pfa, dof, lam)
+    fd_pfa = central_diff(lambda p: expected_pmd(p, dof, lam), pfa, 1e-5 * pfa)
+    np.testing.assert_allclose(g_pfa, fd_pfa, rtol=1e-5)
+    np.testing.assert_allclose(
+        g_dof, central_diff(lambda k: expected_pmd(pfa, k, lam), dof, 1e-5), rtol=1e-5
+    )
+    np.testing.assert_allclose(
+        g_lam, central_diff(lambda m: expected_pmd(pfa, dof, m), lam, 1e-5), rtol=1e-5
+    )
+    assert g_pfa < 0
 
 
 # ------------------------------------------------------------------------ noncentrality
@@ -224,7 +225,7 @@ def node_statistic(z, sigmas):
 
 
 def test_noncentrality_monte_carlo():
-    sigmas, j, bias = np.array([1.0, 2.0, 0.5, 1.5]), 1, 3.0
+    sigmas, j, bias = np.array([1.0, 2.0, 0.5, 1.5]), 1, 6.0
     lam = float(noncentrality(sigmas, j, bias))
     rng = np.random.default_rng(0)
     n = 200_000
@@ -232,8 +233,8 @@ def test_noncentrality_monte_carlo():
     z[:, j] += bias
     d = node_statistic(z, sigmas)
     dof = 3
-    standard_error = np.sqrt(2 * (dof + 2 * lam) / n)
-    assert abs(d.mean() - (dof + lam)) < 4 * standard_error
+    standard_error = np.sqrt(2 * (dof + 2 * lam) / n)  # sd of ncx2 is √(2(dof + 2λ))
+    assert abs(d.mean() - (dof + lam)) < 4 * standard_error  # 4 SE = 0.057: 0.5 % of 11.6
     assert st.kstest(d[:20_000], st.ncx2(dof, lam).cdf).pvalue > 0.01
 
 
@@ -340,11 +341,8 @@ def brute_force_optimal_pfa(dof, lam, c1, c2):
     res = scipy.optimize.minimize_scalar(
         loss, bounds=(lo, hi), method="bounded", options={"xatol": 1e-10}
     )
-    return (
-        (np.exp(res.x), 1 - res.fun)
-        if res.fun < loss(grid[best])
-        else (np.exp(grid[best]), 1 - loss(grid[best]))
-    )
+    u = min(grid[best], res.x, key=loss)
+    return np.exp(u), 1 - loss(u)
 
 
 @pytest.mark.parametrize(
@@ -374,6 +372,7 @@ def test_optimal_pfa_boundaries():
     np.testing.assert_allclose(optimal_pfa(3, 10.0, 1.0, 0.0), 1e-12)
     np.testing.assert_allclose(optimal_pfa(3, 10.0, 0.0, 1.0), 0.5)
     np.testing.assert_allclose(optimal_pfa(1, 5000.0), 1e-12)  # fault too large to miss
+    np.testing.assert_allclose(optimal_pfa(1, np.inf), 1e-12)
 
 
 # ------------------------------------------------------------------------ transforms
@@ -406,7 +405,8 @@ def test_jit_grad_vmap_of_expected_pmd_and_optimal_pfa():
     def best(dof, lam):
         return optimal_pfa(dof, lam)
 
-    np.testing.assert_allclose(best(dof, lam), optimal_pfa(np.array([2, 3]), lam), rtol=1e-12)
+    eager = [optimal_pfa(2, 10.0), optimal_pfa(3, 20.0)]
+    np.testing.assert_allclose(best(dof, lam), eager, rtol=1e-12)
     best(dof + 1, lam)
 
 
