@@ -21,7 +21,7 @@ from .model import CompiledModel
 from .parity import node_wls
 from .suspensions import candidate_masks
 
-__all__ = ["Diagnosis", "NodeStats", "Values", "check", "diagnose", "propagate"]
+__all__ = ["Diagnosis", "NodeStats", "Values", "check", "detect", "diagnose", "propagate"]
 
 
 class Values(NamedTuple):
@@ -242,6 +242,42 @@ def _validate_params(model: CompiledModel, params, batch: int) -> dict:
     return out
 
 
+def detect(
+    model: CompiledModel,
+    readings: Array,
+    *,
+    pfa: float | Sequence[float] | Mapping[str, float] | None = None,
+    test: AbstractConsistencyTest | None = None,
+    params: Mapping[str, Mapping[str, Any]] | None = None,
+) -> NodeStats:
+    """Detection only: NodeStats [batch, n_nodes] of the unsuspended run (no isolation).
+
+    The statistic and dof do not depend on pfa, so threshold tuning can compute them
+    once per training set. Arguments as in `diagnose`.
+    """
+    readings, test = _check_inputs(model, readings, pfa, test)
+    p = _validate_params(model, params, readings.shape[0])
+    return _detect(model, readings, p, test, _thresholds(model, test, readings.dtype))
+
+
+def _check_inputs(model, readings, pfa, test):
+    readings = jnp.asarray(readings)
+    if not jnp.issubdtype(readings.dtype, jnp.floating):
+        readings = readings.astype(float)
+    if readings.ndim != 2 or readings.shape[1] != model.n_sensors:
+        raise ValueError(
+            f"readings must have shape [batch, n_sensors={model.n_sensors}] "
+            f"(sensors {list(model.sensor_names)[:4]}…); got {readings.shape}."
+        )
+    if test is None:
+        test = ChiSquare(_pfa_vector(model, 0.01 if pfa is None else pfa))
+    elif pfa is not None:
+        raise ValueError("Give either pfa (for the chi-square test) or test, not both.")
+    if not isinstance(test, AbstractConsistencyTest):
+        raise ValueError(f"test must be a consistency test object; got {test!r}.")
+    return readings, test
+
+
 def diagnose(
     model: CompiledModel,
     readings: Array,
@@ -272,20 +308,7 @@ def diagnose(
     Detection compiles once per model and batch shape; isolation once per candidate
     count and power-of-two bucket of detected trials.
     """
-    readings = jnp.asarray(readings)
-    if not jnp.issubdtype(readings.dtype, jnp.floating):
-        readings = readings.astype(float)
-    if readings.ndim != 2 or readings.shape[1] != model.n_sensors:
-        raise ValueError(
-            f"readings must have shape [batch, n_sensors={model.n_sensors}] "
-            f"(sensors {list(model.sensor_names)[:4]}…); got {readings.shape}."
-        )
-    if test is None:
-        test = ChiSquare(_pfa_vector(model, 0.01 if pfa is None else pfa))
-    elif pfa is not None:
-        raise ValueError("Give either pfa (for the chi-square test) or test, not both.")
-    if not isinstance(test, AbstractConsistencyTest):
-        raise ValueError(f"test must be a consistency test object; got {test!r}.")
+    readings, test = _check_inputs(model, readings, pfa, test)
     names, masks = candidate_masks(model, candidates)
     p = _validate_params(model, params, readings.shape[0])
     table = _thresholds(model, test, readings.dtype)
