@@ -267,7 +267,7 @@ def _interior(x, lam):
 @jax.custom_jvp
 def _ncx2_cdf(x, k, lam):
     inside, x_, lam_ = _interior(x, lam)
-    cdf = jnp.exp(_ncx2_log_cdf(x_, k, lam_))
+    cdf = jnp.exp(jnp.minimum(_ncx2_log_cdf(x_, k, lam_), 0))  # float32 rounding can pass 1
     return jnp.where(inside, cdf, (x == jnp.inf).astype(x.dtype))
 
 

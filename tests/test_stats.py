@@ -465,7 +465,6 @@ def test_bad_input_raises_naming_the_argument(f, args, name):
         f(*args)
 
 
-@pytest.mark.parametrize(("f", "args", "name"), BAD_VALUES)
-def test_bad_values_are_not_checked_when_traced(f, args, name):
-    del name
+@pytest.mark.parametrize(("f", "args"), [(f, args) for f, args, _ in BAD_VALUES])
+def test_bad_values_are_not_checked_when_traced(f, args):
     jax.jit(f).lower(*args)  # traces every argument, as a jitted call does; skips the compile
