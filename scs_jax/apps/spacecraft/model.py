@@ -57,8 +57,14 @@ class Thruster(AbstractComponent):
                 return (self.f_sd * dk) ** 2 * scale
 
             rels.append(Relation((cmd,), force, lambda c, dk=dk: c * self.f_nom * dk, q_fwd))
-            rels.append(Relation((force,), cmd, lambda f, dk=dk: f / (self.f_nom * dk),
-                                 (self.f_sd / self.f_nom) ** 2))
+            rels.append(
+                Relation(
+                    (force,),
+                    cmd,
+                    lambda f, dk=dk: f / (self.f_nom * dk),
+                    (self.f_sd / self.f_nom) ** 2,
+                )
+            )
         if self.has_temperature:
             temp = self.outputs[n_f]
             span = self.t_on - self.t_off
@@ -92,9 +98,14 @@ class Dynamics(AbstractComponent):
         rels = [Relation(self.inputs, self.outputs[0], accel, q_a)]
         if len(self.outputs) == 2:
             half = self.dt**2 / 2
-            rels.append(Relation(self.inputs, self.outputs[1],
-                                 lambda *f: self.r0 + self.v0 * self.dt + accel(*f) * half,
-                                 q_a * half**2))
+            rels.append(
+                Relation(
+                    self.inputs,
+                    self.outputs[1],
+                    lambda *f: self.r0 + self.v0 * self.dt + accel(*f) * half,
+                    q_a * half**2,
+                )
+            )
         return tuple(rels)
 
 
@@ -147,23 +158,47 @@ def spacecraft_model(
         n = i + 1
         forces = tuple(f"F{n}{AXES[k]}" for k in axes[i])
         temps = (f"T{n}",) if temperature_sensors else ()
-        comps.append(Thruster(
-            name=f"thruster_{n}", inputs=(f"c{n}",), outputs=forces + temps,
-            d=np.array([d[i, k] for k in axes[i]]), f_nom=p.thrust_nominal, f_sd=p.thrust_sd,
-            t_off=p.temp_off, t_on=p.temp_on, off_noise=p.off_thruster_noise,
-            has_temperature=temperature_sensors,
-        ))
+        comps.append(
+            Thruster(
+                name=f"thruster_{n}",
+                inputs=(f"c{n}",),
+                outputs=forces + temps,
+                d=np.array([d[i, k] for k in axes[i]]),
+                f_nom=p.thrust_nominal,
+                f_sd=p.thrust_sd,
+                t_off=p.temp_off,
+                t_on=p.temp_on,
+                off_noise=p.off_thruster_noise,
+                has_temperature=temperature_sensors,
+            )
+        )
     for k, ax in enumerate(AXES):
         forces = tuple(f"F{i + 1}{ax}" for i in range(N_THRUSTERS) if k in axes[i])
         outs = (f"a{ax}",) if split_dynamics else (f"a{ax}", f"r{ax}")
-        comps.append(Dynamics(name=f"dynamics_{ax}", inputs=forces, outputs=outs, mass=p.mass,
-                              env_sd=p.env_force_sd, dt=p.dt_vhm, r0=float(p.r0[k]),
-                              v0=float(p.v0[k])))
+        comps.append(
+            Dynamics(
+                name=f"dynamics_{ax}",
+                inputs=forces,
+                outputs=outs,
+                mass=p.mass,
+                env_sd=p.env_force_sd,
+                dt=p.dt_vhm,
+                r0=float(p.r0[k]),
+                v0=float(p.v0[k]),
+            )
+        )
     if split_dynamics:
         for k, ax in enumerate(AXES):
-            comps.append(Integrator(name=f"integrator_{ax}", inputs=(f"a{ax}",),
-                                    outputs=(f"r{ax}",), dt=p.dt_vhm, r0=float(p.r0[k]),
-                                    v0=float(p.v0[k])))
+            comps.append(
+                Integrator(
+                    name=f"integrator_{ax}",
+                    inputs=(f"a{ax}",),
+                    outputs=(f"r{ax}",),
+                    dt=p.dt_vhm,
+                    r0=float(p.r0[k]),
+                    v0=float(p.v0[k]),
+                )
+            )
     node_of = {"cmd": "c", "temp": "T"}
     for name in sensor_names(p):
         kind, idx = name.split("_")
