@@ -73,7 +73,10 @@ def node_wls(values: Array, variances: Array, valid: Array) -> NodeFit:
     spread = jnp.max(jnp.where(exact, z, -jnp.inf)) - jnp.min(jnp.where(exact, z, jnp.inf))
     conflict = (n_exact >= 2) & (spread > _exact_tol(z, exact))
     d = jnp.where(conflict, jnp.inf, d)
-    var_hat = jnp.where(has_exact, 0.0, 1.0 / jnp.where(w_sum > 0, w_sum, jnp.inf))
+    # No value at all: the estimate is unknown (var = inf); its value 0 is a placeholder.
+    var_hat = jnp.where(
+        has_exact, 0.0, jnp.where(w_sum > 0, 1.0 / jnp.where(w_sum > 0, w_sum, 1.0), jnp.inf)
+    )
     dof = jnp.maximum(jnp.sum(valid, dtype=jnp.int32) - 1, 0)
     return NodeFit(x_hat, var_hat.astype(z.dtype), d, dof)
 
