@@ -1,0 +1,33 @@
+"""Thesis §4.4.3, Figs. 22–23: accel_x bias 9 × 0.00212 m/s², MIMU vs LN200 accelerometers.
+
+    python benchmarks/fig22.py [--quick] [--trials N] [--seed S] [--out DIR]
+
+Writes fig22.json, .csv and (with matplotlib) .png to DIR (default results/) and prints
+ours beside the thesis's. The study is `scs_jax.apps.spacecraft.study_isolation.fig22`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from scs_jax.apps.spacecraft.study_isolation import fig22
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="100 + 100 trials, fewer points")
+    parser.add_argument("--trials", type=int, help="nominal and faulty trials per point (1000)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default="results", help="output folder")
+    args = parser.parse_args(argv)
+    if args.trials is not None and args.trials < 1:
+        parser.error(f"--trials must be >= 1; got {args.trials}")
+    _, text = fig22(args.out, trials=args.trials, seed=args.seed, quick=args.quick)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
