@@ -35,6 +35,7 @@ __all__ = ["Diagnosis", "NodeStats", "Value", "diagnose", "propagate"]
 
 FD_STEP = 6e-6  # central-difference step relative to max(1, |x|): ≈ ε^(1/3), the optimum
 EXACT_TOL = 64  # exact values may differ by this many ulps (of max(1, |z|)) and still agree
+EPS = float(np.finfo(np.float64).eps)
 
 
 class Value(NamedTuple):
@@ -94,14 +95,21 @@ class _Trial:
         for name, fields in (params or {}).items():  # this trial's component fields
             i = model.component_names.index(name)
             for field, value in fields.items():
-                comps[i] = eqx.tree_at(lambda c, f=field: getattr(c, f), comps[i],
-                                       np.asarray(value, dtype=float))
-        self.model, self.names = model, [c.name for c in comps]
-        self.readings = np.asarray(readings, dtype=float)
+                comps[i] = eqx.tree_at(
+                    lambda c, f=field: getattr(c, f), comps[i], np.asarray(value, dtype=float)
+                )
+        self.names, self.n_nodes = [c.name for c in comps], len(model.node_names)
         self.node = {name: v for v, name in enumerate(model.node_names)}
+        # 0. Place sensor data: (sensor, node, reading) for the finite readings (NaN = absent).
+        sigma = np.asarray(model.sensor_sigma, dtype=float)
+        self.readings = [
+            (s, model.sensor_node[s], Value(float(z), float(sigma[s]) ** 2, f"sensor {name}"))
+            for s, (name, z) in enumerate(zip(model.sensor_names, readings, strict=True))
+            if np.isfinite(z)
+        ]
         # Every relation of every component, in declaration order, and those into each node.
         self.relations = [(c, r) for c, comp in enumerate(comps) for r in comp.relations()]
-        self.into: list[list[int]] = [[] for _ in model.node_names]
+        self.into: list[list[int]] = [[] for _ in range(self.n_nodes)]
         for k, (_, r) in enumerate(self.relations):
             self.into[self.node[r.target]].append(k)
         self.cache: dict[tuple, tuple] = {}
@@ -117,17 +125,13 @@ class _Trial:
 
     def values(self, suspended) -> list[list[Value]]:
         """Steps 0–1 of Fig. 8 under one suspension; see `propagate`."""
-        model, relations, into = self.model, self.relations, self.into
-        suspended = np.asarray(suspended, dtype=bool)
-        comp_off, sensor_off = suspended[: len(self.names)], suspended[len(self.names):]
-        sigma = np.asarray(model.sensor_sigma, dtype=float)
-
-        # 0. Place sensor data: a suspended sensor's reading is ignored, a NaN one is absent.
-        sensed: list[list[Value]] = [[] for _ in model.node_names]
-        for s, name in enumerate(model.sensor_names):
-            if not sensor_off[s] and np.isfinite(self.readings[s]):
-                sensed[model.sensor_node[s]].append(
-                    Value(float(self.readings[s]), float(sigma[s]) ** 2, f"sensor {name}"))
+        relations, into = self.relations, self.into
+        suspended = np.asarray(suspended, dtype=bool).tolist()
+        comp_off, sensor_off = suspended[: len(self.names)], suspended[len(self.names) :]
+        sensed: list[list[Value]] = [[] for _ in range(self.n_nodes)]
+        for s, v, reading in self.readings:  # a suspended sensor's reading is ignored
+            if not sensor_off[s]:
+                sensed[v].append(reading)
         messages: dict[int, Value | None] = {}
 
         def lowest(values):  # the first of equal variances wins
@@ -146,7 +150,7 @@ class _Trial:
             if k in messages:
                 return messages[k]
             if k in path:
-                loop = " => ".join(self.label(j) for j in (*path[path.index(k):], k))
+                loop = " => ".join(self.label(j) for j in (*path[path.index(k) :], k))
                 raise ValueError(f"Propagation loop: {loop}")
             c, rel = relations[k]
             sources = [node_to(self.node[u], c, (*path, k)) for u in rel.sources]
@@ -161,8 +165,10 @@ class _Trial:
 
         for k in range(len(relations)):
             message(k)
-        return [sensed[v] + [messages[k] for k in into[v] if messages[k] is not None]
-                for v in range(len(model.node_names))]
+        return [
+            sensed[v] + [messages[k] for k in into[v] if messages[k] is not None]
+            for v in range(self.n_nodes)
+        ]
 
     def label(self, k: int) -> str:
         c, rel = self.relations[k]
@@ -204,7 +210,7 @@ def node_wls(values: list[Value]) -> tuple[float, float, float]:
         w_sum = sum(w for _, w in noisy)
         x_hat, var_hat = sum(w * z for z, w in noisy) / w_sum, 1.0 / w_sum
     d = sum(w * (z - x_hat) ** 2 for z, w in noisy)
-    tol = EXACT_TOL * np.finfo(float).eps * max([1.0] + [abs(z) for z in exact])
+    tol = EXACT_TOL * EPS * max([1.0] + [abs(z) for z in exact])
     if len(exact) >= 2 and max(exact) - min(exact) > tol:
         d = np.inf
     return x_hat, var_hat, d
@@ -215,14 +221,12 @@ def _chi2_threshold(pfa: float, dof: int) -> float:
     return float(scipy.stats.chi2.isf(pfa, dof))  # Eq. 2.13
 
 
-def _at_node(param, v: int) -> float:
-    """A test parameter (scalar or [n_nodes]) at node v."""
-    a = np.asarray(param, dtype=float)
-    return float(a if a.ndim == 0 else a[v])
-
-
 def check(values: list[list[Value]], test) -> list[tuple]:
     """Step 2 of Fig. 8: per node (reject, statistic, dof, threshold, x̂, var x̂)."""
+    if not isinstance(test, ChiSquare | FixedThreshold | Percent):
+        raise ValueError(f"test must be ChiSquare, FixedThreshold or Percent; got {test!r}.")
+    param = test.pfa if isinstance(test, ChiSquare) else test.threshold_value
+    param = np.broadcast_to(np.asarray(param, dtype=float), (len(values),)).tolist()
     out = []
     for v, vals in enumerate(values):
         dof = max(len(vals) - 1, 0)
@@ -230,15 +234,13 @@ def check(values: list[list[Value]], test) -> list[tuple]:
         z = [u.value for u in vals]
         spread = max(z) - min(z) if len(z) >= 2 else 0.0
         if isinstance(test, ChiSquare):
-            stat, thr = d, _chi2_threshold(_at_node(test.pfa, v), max(dof, 1))
+            stat, thr = d, _chi2_threshold(param[v], max(dof, 1))
         elif isinstance(test, FixedThreshold):
-            stat, thr = spread, _at_node(test.threshold_value, v)
-        elif isinstance(test, Percent):  # 100 · range / |plain mean|
+            stat, thr = spread, param[v]
+        else:  # Percent: 100 · range / |plain mean|
             mean = abs(sum(z) / len(z)) if z else 0.0
             stat = 100 * spread / mean if mean > 0 else (np.inf if spread > 0 else 0.0)
-            thr = _at_node(test.threshold_value, v)
-        else:
-            raise ValueError(f"test must be ChiSquare, FixedThreshold or Percent; got {test!r}.")
+            thr = param[v]
         out.append((dof >= 1 and stat > thr, stat, dof, thr, x_hat, var_hat))
     return out
 
@@ -279,8 +281,8 @@ def diagnose(
     suspects = np.zeros((batch, len(names)), dtype=bool)
     nodes = []
     for b in range(batch):
-        trial = _Trial(model, readings[b],
-                       {c: {f: np.asarray(v)[b] for f, v in fs.items()} for c, fs in params.items()})
+        here = {c: {f: np.asarray(v)[b] for f, v in fs.items()} for c, fs in params.items()}
+        trial = _Trial(model, readings[b], here)
         nominal = check(trial.values(nothing), test)
         nodes.append(nominal)
         detected[b] = any(row[0] for row in nominal)

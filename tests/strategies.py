@@ -11,9 +11,9 @@ and everything downstream follows.
 Two random streams: `topology` fixes the structure (components, ports, relations,
 sensors per node, groups, which fields vary per trial, user functions), `variant` every
 number (gains, matrices, process noise, σ, exact sensors, inputs, faults, NaNs, P(FA)s,
-thresholds). Variants of one topology share the engine's compiled code: only array
-leaves differ. Numbers are arrays (traced, not static) and generic, so equal-variance ties between messages and
-statistics on their thresholds have measure zero.
+thresholds). Numbers are arrays (traced, not static), so variants of one topology share
+the engine's compiled code. They are generic, so equal-variance ties between messages
+and statistics on their thresholds have measure zero.
 """
 
 from __future__ import annotations
@@ -80,12 +80,16 @@ def _gain(w: _World, name: str, node: str) -> None:
         w.params[name] = {"k": k_trial}
     other = w.new_node()
     if w.top.random() < 0.5:  # node is the input: y = k x
+
         def step(v, off, x=node, y=other):
             v[y] = k_trial * v[x] + off
+
         w.add(Gain(name, node, other, k=np.asarray(k), q=np.asarray(w.q())), step)
     else:  # node is the output: x = y / k
+
         def step(v, off, x=other, y=node):
             v[x] = v[y] / k_trial + off
+
         w.add(Gain(name, other, node, k=np.asarray(k), q=np.asarray(w.q())), step)
 
 
@@ -107,6 +111,7 @@ def _adder(w: _World, name: str, node: str) -> None:
             for x, d in zip(ins[:-1], draws[:-1], strict=True):
                 v[x] = d
             v[ins[-1]] = v[out] - sum(v[x] for x in ins[:-1]) + off
+
     w.add(Adder(name, ins, out, q=w.q()), step)
 
 
@@ -131,6 +136,7 @@ def _linear(w: _World, name: str, node: str) -> None:
         def step(v, off, o=1 - j):
             v[ins[o]] = free
             v[ins[j]] = (v[node] - b_trial[:, 0] - A[0, o] * free) / A[0, j] + off
+
         w.add(Linear(name, ins, (node,), A, b, q, reverse=reverse), step)
         return
     ins = [node, w.new_node()]
@@ -141,6 +147,7 @@ def _linear(w: _World, name: str, node: str) -> None:
         v[ins[1]] = free
         for i, y in enumerate(outs):
             v[y] = A[i, 0] * v[ins[0]] + A[i, 1] * v[ins[1]] + b_trial[:, i] + off * (i == hit)
+
     w.add(Linear(name, ins, outs, A, b, q, reverse=reverse), step)
 
 
@@ -178,16 +185,21 @@ def _function(w: _World, name: str, node: str) -> None:
         def step(v, off):
             v[y] = np.sin(v[node]) + off
     elif kind == "asinh":  # y = asinh(x), reverse x = sinh(y)
-        comp = Function(name, node, y, jnp.arcsinh,
-                        reverse=[Relation((y,), node, jnp.sinh, qc)])
+        comp = Function(name, node, y, jnp.arcsinh, reverse=[Relation((y,), node, jnp.sinh, qc)])
 
         def step(v, off):
             v[y] = np.arcsinh(v[node]) + off
     elif kind == "product":  # z = x (1 + u²), reverse x = z / (1 + u²); q a function
         u = w.new_node()
         free = w.free()
-        comp = Function(name, (node, u), y, _product, q=_Noise(qc),
-                        reverse=[Relation((y, u), node, _product_reverse, qc)])
+        comp = Function(
+            name,
+            (node, u),
+            y,
+            _product,
+            q=_Noise(qc),
+            reverse=[Relation((y, u), node, _product_reverse, qc)],
+        )
 
         def step(v, off):
             v[u] = free
@@ -199,14 +211,16 @@ def _function(w: _World, name: str, node: str) -> None:
         def step(v, off):
             v[y] = np.sin(v[node]) + off
             v[c] = np.cos(v[node])
+
     w.add(comp, step)
 
 
 _KINDS = {"gain": _gain, "adder": _adder, "linear": _linear, "function": _function}
 
 
-def random_case(topology: int, variant: int = 0, batch: int = 32,
-                max_components: int = 5) -> RandomCase:
+def random_case(
+    topology: int, variant: int = 0, batch: int = 32, max_components: int = 5
+) -> RandomCase:
     """A random model (structure from `topology`, numbers from `variant`) and `batch`
     trials of readings with random faults and NaNs."""
     top = np.random.default_rng([topology, 0])

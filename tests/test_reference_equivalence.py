@@ -8,13 +8,16 @@ readings with random faults and missing values. Engine (float64, jacfwd) and ref
 and reject, and on every node statistic to RTOL, ATOL (inf where inf).
 
 Tolerance: the reference's central differences give Jacobians to ~1e-10 relative, so
-variances and D agree to ~1e-10 (worst seen ~2e-10 over 60 models); RTOL = ATOL = 1e-9.
+variances and D agree to ~2e-10 (the worst over 36 models here, and over 180 in a
+60-topology sweep, is ~2.4e-10); RTOL = ATOL = 1e-9. Estimates: see `assert_equivalent`.
 A decision may legitimately differ only where a statistic lies within that tolerance of
-its threshold in some suspension; such trials are excluded and counted (expect none).
+its threshold in some suspension; such trials would be excluded and counted (none are).
 
-Each model costs one engine compile (seconds on a 2-core machine) per consistency test,
-so a moderate number of models carries a large batch of trials each. Set
-SCS_REFERENCE_MODELS (default 12) for a longer sweep.
+The engine compiles once per model structure and consistency test (seconds each on a
+2-core machine), so each random topology carries VARIANTS random parameterizations
+(array leaves only: one compile) of BATCH trials each: 6 topologies x 6 variants x 32
+trials = 1152 chi-square cases, plus FixedThreshold, Percent, pairs and custom
+candidates. SCS_REFERENCE_TOPOLOGIES / SCS_REFERENCE_VARIANTS widen the sweep.
 """
 
 import functools
@@ -74,7 +77,7 @@ def assert_equivalent(model, case, eng, ref, test, candidates="singles") -> int:
     slack = np.sqrt(np.where(fin, ref.nodes.statistic, 0.0)[seen] * ref.nodes.variance[seen])
     bad = np.abs(x_e - x_r) > RTOL * (np.abs(x_r) + 10 * slack) + ATOL
     assert not bad.any(), f"estimates differ: engine {x_e[bad]}, reference {x_r[bad]}"
-    np.testing.assert_allclose(e.variance[seen], ref.nodes.variance[seen], rtol=RTOL, atol=0)
+    np.testing.assert_allclose(e.variance, ref.nodes.variance, rtol=RTOL, atol=0)  # inf: unseen
 
     rows = np.asarray(eng.detected) != ref.detected
     rows |= np.any(e.reject != ref.nodes.reject, axis=1)
@@ -99,10 +102,12 @@ EXCLUDED: list[int] = []  # per comparison: trials excluded at a decision bounda
 def _compare(topology, variant, test_of, candidates="singles", **kw):
     case, model = _case(topology, variant)
     test = test_of(case)
-    eng = engine.diagnose(model, case.readings, test=test, params=case.params,
-                          candidates=candidates, **kw)
-    ref = reference.diagnose(model, case.readings, test=test, params=case.params,
-                             candidates=candidates)
+    eng = engine.diagnose(
+        model, case.readings, test=test, params=case.params, candidates=candidates, **kw
+    )
+    ref = reference.diagnose(
+        model, case.readings, test=test, params=case.params, candidates=candidates
+    )
     assert assert_equivalent(model, case, eng, ref, test, candidates) <= MAX_EXCLUDED
     return ref
 
@@ -159,8 +164,9 @@ def test_nan_in_one_trial_changes_nothing_in_the_others():
     other = engine.diagnose(model, readings, test=test, params=case.params, compact=False)
     rest = slice(2, None)
     for name in ("detected", "suspects", "isolated"):
-        np.testing.assert_array_equal(np.asarray(getattr(base, name))[rest],
-                                      np.asarray(getattr(other, name))[rest])
+        np.testing.assert_array_equal(
+            np.asarray(getattr(base, name))[rest], np.asarray(getattr(other, name))[rest]
+        )
     for x, y in zip(base.nodes, other.nodes, strict=True):
         np.testing.assert_array_equal(np.asarray(x)[rest], np.asarray(y)[rest])
     assert not bool(other.detected[0])  # nothing at all was read
@@ -196,8 +202,10 @@ def test_loopy_model_is_rejected_by_build_and_by_the_reference():
     with pytest.raises(ValueError, match=r"Propagation loop: .*g1.*g2|Propagation loop: .*g2.*g1"):
         loopy.build()
     # The reference finds the same loop on its own: swap a loop into a built model.
-    model = Model([Gain("g1", "u", "m", k=2.0), Gain("g2", "u", "w", k=3.0)],
-                  [*sensors, Sensor("sw", "w", 0.1)]).build()
+    model = Model(
+        [Gain("g1", "u", "m", k=2.0), Gain("g2", "u", "w", k=3.0)],
+        [*sensors, Sensor("sw", "w", 0.1)],
+    ).build()
     looped = eqx.tree_at(lambda m: m.components[1], model, Gain("g2", "u", "m", k=3.0))
     with pytest.raises(ValueError, match="Propagation loop: .*g1: u -> m"):
         reference.propagate(looped, np.full(3, np.nan), np.zeros(5, bool))
@@ -218,11 +226,10 @@ def test_adder_gains_figs_4_to_7(impl):
     np.testing.assert_allclose([v.variance for v in at_m], [1e-4, 4e-4, 2e-4], rtol=1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason="engine reports estimate 0, variance 0 (as if exact) "
-                   "at a node with no values; var(x̂) = 1/Σw is inf there (parity.node_wls)")
-def test_node_without_values_has_unknown_estimate():
+def test_node_without_values_has_infinite_variance():
     model = Model([Gain("g", "u", "m", k=2.0)], [Sensor("sm", "m", 0.1)]).build()
-    d = engine.diagnose(model, np.array([[np.nan]]))
+    eng = engine.diagnose(model, np.array([[np.nan]]))
     ref = reference.diagnose(model, np.array([[np.nan]]))
-    assert np.isnan(ref.nodes.estimate).all() and np.isinf(ref.nodes.variance).all()
-    assert np.isinf(np.asarray(d.nodes.variance)).all()
+    assert np.isinf(ref.nodes.variance).all() and np.isnan(ref.nodes.estimate).all()
+    assert np.isinf(np.asarray(eng.nodes.variance)).all()  # its estimate is a placeholder
+    assert not bool(eng.detected[0]) and not bool(ref.detected[0])
