@@ -21,6 +21,7 @@ candidates. SCS_REFERENCE_TOPOLOGIES / SCS_REFERENCE_VARIANTS widen the sweep.
 """
 
 import functools
+import logging
 import os
 
 import equinox as eqx
@@ -92,11 +93,7 @@ def assert_equivalent(model, case, eng, ref, test, candidates="singles") -> int:
                 f"suspects={ref.suspect_names(t)}"
             )
         excluded += 1
-    EXCLUDED.append(excluded)
     return excluded
-
-
-EXCLUDED: list[int] = []  # per comparison: trials excluded at a decision boundary
 
 
 def _compare(topology, variant, test_of, candidates="singles", **kw):
@@ -233,3 +230,21 @@ def test_node_without_values_has_infinite_variance():
     assert np.isinf(ref.nodes.variance).all() and np.isnan(ref.nodes.estimate).all()
     assert np.isinf(np.asarray(eng.nodes.variance)).all()  # its estimate is a placeholder
     assert not bool(eng.detected[0]) and not bool(ref.detected[0])
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="Gain keeps k and q as Python floats (model/_components.py, Gain.__init__: "
+    "`self.k, self.q = k, q`); eqx.filter_jit treats non-array leaves as static, so every "
+    "new gain value recompiles the engine. Linear stores np arrays and does not.",
+)
+def test_a_new_gain_value_compiles_nothing(caplog):
+    def build(k):
+        sensors = [Sensor("su", "u", 0.1), Sensor("sm", "m", 0.1)]
+        return Model([Gain("g", "u", "m", k=k)], sensors).build()
+
+    z = np.array([[1.0, 2.0], [1.0, 9.0]])
+    engine.diagnose(build(2.0), z)
+    with jax.log_compiles(True), caplog.at_level(logging.DEBUG, logger="jax"):
+        engine.diagnose(build(2.5), z)
+    assert not [r for r in caplog.records if r.getMessage().startswith("Compiling")]
