@@ -72,21 +72,10 @@ def _select(src, s_val, s_var, s_ok, mean, var, ok):
     return jnp.where(a_s, ms, mr), jnp.where(a_s, vs, vr), a_s | a_r
 
 
-def propagate(model: CompiledModel, readings: Array, suspended: Array) -> Values:
-    """One pass of messages in schedule order.
-
-    Args:
-        readings: [n_sensors]; NaN = missing.
-        suspended: [n_objects] bool (components, then sensors).
-    """
-    n_comp = len(model.components)
-    comp_off, sens_off = suspended[:n_comp], suspended[n_comp:]
-    s_var = model.sensor_sigma**2
-    s_ok = jnp.isfinite(readings) & ~sens_off
-    s_val = jnp.where(s_ok, readings, 0.0)
+def _messages(model, specs, s_val, s_var, s_ok, comp_off, mean, var, ok) -> None:
+    """Relation messages of `specs` (schedule order) into the dicts mean/var/ok by id."""
     rels = [c.relations() for c in model.components]
-    mean, var, ok = {}, {}, {}
-    for spec in model.relations:
+    for spec in specs:
         rel = rels[spec.component][spec.local]
         picked = [_select(src, s_val, s_var, s_ok, mean, var, ok) for src in spec.sources]
         x = jnp.stack([p[0] for p in picked])
@@ -102,6 +91,24 @@ def propagate(model: CompiledModel, readings: Array, suspended: Array) -> Values
         mean[spec.id] = jnp.where(avail, f(x), 0.0)
         var[spec.id] = jnp.where(avail, jnp.sum(jac**2 * v) + q, 1.0)
         ok[spec.id] = avail
+
+
+def _sensors(model, readings, sens_off):
+    s_ok = jnp.isfinite(readings) & ~sens_off
+    return jnp.where(s_ok, readings, 0.0), model.sensor_sigma**2, s_ok
+
+
+def propagate(model: CompiledModel, readings: Array, suspended: Array) -> Values:
+    """One pass of messages in schedule order.
+
+    Args:
+        readings: [n_sensors]; NaN = missing.
+        suspended: [n_objects] bool (components, then sensors).
+    """
+    n_comp = len(model.components)
+    s_val, s_var, s_ok = _sensors(model, readings, suspended[n_comp:])
+    mean, var, ok = {}, {}, {}
+    _messages(model, model.relations, s_val, s_var, s_ok, suspended[:n_comp], mean, var, ok)
     ids = range(len(model.relations))
     return Values(
         jnp.concatenate([s_val, jnp.stack([mean[k] for k in ids])]),
@@ -124,17 +131,96 @@ def threshold_table(model: CompiledModel, test: AbstractConsistencyTest, dtype) 
     return jnp.broadcast_to(table.reshape(len(dofs), -1), (len(dofs), model.n_nodes)).astype(dtype)
 
 
-def check(model: CompiledModel, values: Values, test: AbstractConsistencyTest, table: Array):
+def check(
+    model: CompiledModel, values: Values, test: AbstractConsistencyTest, table: Array
+) -> NodeStats:
     """Test every node with ≥ 2 values (NodeStats, [n_nodes] each)."""
     idx = _slot_table(model)
     pad = lambda a, fill: jnp.concatenate([a, jnp.full((1,), fill, a.dtype)])  # noqa: E731
-    z = pad(values.mean, 0)[idx]
-    s2 = pad(values.variance, 1)[idx]
-    ok = pad(values.valid, False)[idx]
+    z, s2, ok = (
+        pad(values.mean, 0)[idx],
+        pad(values.variance, 1)[idx],
+        pad(values.valid, False)[idx],
+    )
+    return _check_values(z, s2, ok, test, table, np.arange(model.n_nodes))
+
+
+def _check_values(z, s2, ok, test, table, nodes) -> NodeStats:
+    """Node tests from [n, width] values, variances and validity of the nodes `nodes`."""
     stat, dof = jax.vmap(test.statistic)(z, s2, ok)
-    thr = table[jnp.clip(dof - 1, 0, table.shape[0] - 1), jnp.arange(model.n_nodes)]
+    thr = table[jnp.clip(dof - 1, 0, table.shape[0] - 1), nodes]
     fit = jax.vmap(node_wls)(z, s2, ok)
     return NodeStats((dof >= 1) & (stat > thr), stat, dof, thr, fit.estimate, fit.variance)
+
+
+class Plan(NamedTuple):
+    """What one candidate's suspension can change (static): everything else keeps its
+    unsuspended value bit for bit, so only these are recomputed."""
+
+    suspended: tuple[int, ...]  # object ids
+    relations: tuple[int, ...]  # positions in model.relations (schedule order)
+    nodes: tuple[int, ...]  # nodes whose value set can change
+
+
+def plan(model: CompiledModel, mask: np.ndarray) -> Plan:
+    """The relations and nodes a suspension mask can affect (build-time closure)."""
+    n_comp = len(model.component_names)
+    off = set(np.flatnonzero(mask).tolist())
+    off_sensors = {i - n_comp for i in off if i >= n_comp}
+    changed: set[int] = set()
+    order = []
+    for pos, spec in enumerate(model.relations):
+        hit = spec.component in off or any(
+            any(s in off_sensors for s in src.sensors) or any(j in changed for j in src.relations)
+            for src in spec.sources
+        )
+        if hit:
+            changed.add(spec.id)
+            order.append(pos)
+    nodes = {model.sensor_node[s] for s in off_sensors}
+    nodes |= {model.relations[p].target for p in order}
+    return Plan(tuple(sorted(off)), tuple(order), tuple(sorted(nodes)))
+
+
+def _consistent_under(model, z, base: Values, nominal: Array, pl: Plan, test, table) -> Array:
+    """Every node consistent under one suspension, recomputing only what it changes:
+    nodes it cannot change keep their unsuspended verdict (`nominal`)."""
+    n_comp, s = len(model.components), model.n_sensors
+    mask = np.zeros(model.n_objects, dtype=bool)
+    mask[list(pl.suspended)] = True
+    s_val, s_var, s_ok = _sensors(model, z, mask[n_comp:])
+    lazy = lambda arr: _Lazy(lambda k: arr[s + k])  # noqa: E731
+    mean, var, ok = lazy(base.mean), lazy(base.variance), lazy(base.valid)
+    specs = [model.relations[p] for p in pl.relations]
+    _messages(model, specs, s_val, s_var, s_ok, mask[:n_comp], mean, var, ok)
+    untouched = np.ones(model.n_nodes, dtype=bool)
+    untouched[list(pl.nodes)] = False
+    fine = ~jnp.any(nominal & untouched)
+    if not pl.nodes:
+        return fine
+
+    def entry(i):
+        return (s_val[i], s_var[i], s_ok[i]) if i < s else (mean[i - s], var[i - s], ok[i - s])
+
+    width = max(len(model.slots[v]) for v in pl.nodes)
+    filler = (jnp.zeros_like(s_var, shape=()), jnp.ones_like(s_var, shape=()), jnp.array(False))
+    rows = [[entry(i) for i in model.slots[v]] for v in pl.nodes]
+    rows = [r + [filler] * (width - len(r)) for r in rows]
+    z, s2, valid = (jnp.stack([jnp.stack([e[j] for e in r]) for r in rows]) for j in range(3))
+    nodes = np.asarray(pl.nodes, dtype=np.int32)
+    return fine & ~jnp.any(_check_values(z, s2, valid, test, table, nodes).reject)
+
+
+class _Lazy(dict):
+    """A dict that fetches missing entries (unchanged messages) from a function."""
+
+    def __init__(self, fetch):
+        super().__init__()
+        self.fetch = fetch
+
+    def __missing__(self, k):
+        self[k] = v = self.fetch(k)
+        return v
 
 
 class Diagnosis(eqx.Module):
@@ -214,6 +300,24 @@ def _isolate(model, readings, params, masks, test, table, chunk=None) -> Array:
     return jax.lax.map(trial, (readings, params), batch_size=chunk)
 
 
+@eqx.filter_jit
+def _isolate_planned(model, readings, params, plans, test, table) -> Array:
+    """[batch, n_candidates]: as `_isolate`, but each candidate recomputes only the
+    relations and nodes its suspension can change (`plans`, static), from the
+    unsuspended values. Exact: unchanged messages are the same computation."""
+    model, params = _cast(model, readings.dtype), _cast(params, readings.dtype)
+    none = jnp.zeros((model.n_objects,), bool)
+
+    def trial(zp):
+        z, p = zp
+        m = _with_params(model, p)
+        base = propagate(m, z, none)
+        nominal = check(m, base, test, table).reject
+        return jnp.stack([_consistent_under(m, z, base, nominal, pl, test, table) for pl in plans])
+
+    return jax.vmap(lambda z, p: trial((z, p)))(readings, params)
+
+
 def _validate_params(model: CompiledModel, params, batch: int) -> dict:
     params = {} if params is None else params
     out = {}
@@ -287,7 +391,8 @@ def diagnose(
     candidates: str | Sequence[str | Sequence[str]] = "singles",
     params: Mapping[str, Mapping[str, Any]] | None = None,
     compact: bool = True,
-    chunk: int | None = 256,
+    chunk: int = 256,
+    method: str = "auto",
 ) -> Diagnosis:
     """Detect and isolate faults for a batch of trials (thesis Fig. 8), all at once.
 
@@ -300,13 +405,16 @@ def diagnose(
         test: a consistency test (`ChiSquare`, `FixedThreshold`, `Percent`).
         candidates: "singles", "pairs", or a list of names / tuples of names.
         params: per-trial component fields, {component: {field: [batch, ...]}}.
-        compact: isolate only the detected trials (gathered; identical results). False
-            runs detection and isolation of every trial, two jitted calls, no host sync
-            between them.
-        chunk: trials per step of the isolation loop (None: all at once).
+        compact: isolate only the detected trials (gathered; identical results, since
+            an undetected trial has no suspects). False isolates every trial.
+        chunk: trials per isolation call (fixed, so isolation compiles once).
+        method: "planned" recomputes, per candidate, only the relations and nodes its
+            suspension can change (exact; fastest to run, slower to compile); "vmap"
+            evaluates the whole model under every mask with `vmap`; "auto" plans up to
+            128 candidates.
 
-    Detection compiles once per model and batch shape; isolation once per candidate
-    count and power-of-two bucket of detected trials.
+    Detection compiles once per model and batch shape; isolation once per model,
+    candidate set and method.
     """
     readings, test = _check_inputs(model, readings, pfa, test)
     names, masks = candidate_masks(model, candidates)
@@ -314,30 +422,45 @@ def diagnose(
     table = _thresholds(model, test, readings.dtype)
     nodes = _detect(model, readings, p, test, table)
     detected = jnp.any(nodes.reject, axis=-1)
-    masks = jnp.asarray(masks)
-    if not compact:
-        suspects = detected[:, None] & _isolate(model, readings, p, masks, test, table, chunk)
+    if method not in ("auto", "planned", "vmap"):
+        raise ValueError(f"method must be 'auto', 'planned' or 'vmap'; got {method!r}.")
+    if chunk < 1:
+        raise ValueError(f"chunk must be a positive number of trials; got {chunk!r}.")
+    planned = method == "planned" or (method == "auto" and len(names) <= _PLANNED_MAX)
+    which = np.flatnonzero(np.asarray(detected)) if compact else np.arange(readings.shape[0])
+    consistent = np.zeros((readings.shape[0], len(names)), dtype=bool)
+    if planned:
+        plans = _plans(model, masks)
+
+        def kernel(r, q):
+            return _isolate_planned(model, r, q, plans, test, table)
     else:
-        suspects = _isolate_detected(model, readings, p, masks, test, table, chunk, detected)
-    return Diagnosis(detected, suspects, jnp.any(suspects, axis=-1), nodes, names,
-                     model.node_names)
+        masks = jnp.asarray(masks)
+
+        def kernel(r, q):
+            return _isolate(model, r, q, masks, test, table, chunk)
+
+    # Fixed blocks of `chunk` trials (the last one padded by repetition) so that
+    # isolation compiles once per model and candidate set, whatever the detections.
+    for start in range(0, which.size, chunk):
+        block = which[start : start + chunk]
+        take = np.concatenate([block, np.full(chunk - block.size, block[-1])])
+        sub = jax.tree.map(lambda a: a[take], (readings, p))
+        consistent[block] = np.asarray(kernel(*sub))[: block.size]
+    suspects = jnp.asarray(consistent) & detected[:, None]
+    return Diagnosis(detected, suspects, jnp.any(suspects, axis=-1), nodes, names, model.node_names)
 
 
-def _isolate_detected(model, readings, params, masks, test, table, chunk, detected) -> Array:
-    """Isolation of the detected trials only, gathered into a power-of-two batch.
+_PLANNED_MAX = 128  # above this many candidates (pairs), one vmapped kernel compiles faster
 
-    Buckets bound recompiles to log2(batch) shapes; padding repeats a detected trial
-    and is dropped. Identical to isolating every trial: an undetected trial has no
-    suspects.
-    """
-    idx = np.flatnonzero(np.asarray(detected))
-    out = np.zeros((readings.shape[0], masks.shape[0]), dtype=bool)
-    if idx.size:
-        size = min(1 << int(np.ceil(np.log2(idx.size))), readings.shape[0])
-        take = jnp.asarray(np.concatenate([idx, np.full(size - idx.size, idx[0])]))
-        sub = jax.tree.map(lambda a: a[take], (readings, params))
-        out[idx] = np.asarray(_isolate(model, *sub, masks, test, table, chunk))[: idx.size]
-    return jnp.asarray(out)
+_PLAN_CACHE: dict = {}
+
+
+def _plans(model: CompiledModel, masks: np.ndarray) -> tuple[Plan, ...]:
+    key = (id(model), model.relations, masks.tobytes(), masks.shape)
+    if key not in _PLAN_CACHE:
+        _PLAN_CACHE[key] = tuple(plan(model, m) for m in masks)
+    return _PLAN_CACHE[key]
 
 
 def _pfa_vector(model: CompiledModel, pfa) -> np.ndarray:

@@ -1,12 +1,13 @@
 """Engine: the Figs. 4–7 example, batching, missing data, params, errors, no recompiles."""
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from scs_jax.consistency import ChiSquare, FixedThreshold
-from scs_jax.engine import _detect, _isolate, diagnose, threshold_table
+from scs_jax.engine import _detect, _isolate, _isolate_planned, diagnose, plan, threshold_table
 from scs_jax.examples import adder_gains, adder_gains_readings
 from scs_jax.model import Function, Gain, Model, Sensor
 
@@ -50,8 +51,9 @@ def test_nan_in_one_trial_changes_nothing_in_others():
 
 def test_missing_sensor_equals_model_without_it():
     def build(with_m):
-        sensors = [Sensor(f"{v}_sensor", v, 0.1) for v in ("u", "m", "w", "n", "s")
-                   if with_m or v != "m"]
+        sensors = [
+            Sensor(f"{v}_sensor", v, 0.1) for v in ("u", "m", "w", "n", "s") if with_m or v != "m"
+        ]
         full = adder_gains(0.1)
         return Model(list(full.components), sensors).build()
 
@@ -69,8 +71,9 @@ def test_missing_sensor_equals_model_without_it():
 
 
 def test_per_trial_params_override_component_fields():
-    model = Model([Gain("g", "x", "y", k=1.0)], [Sensor("sx", "x", 0.01), Sensor("sy", "y", 0.01)]
-                  ).build()
+    model = Model(
+        [Gain("g", "x", "y", k=1.0)], [Sensor("sx", "x", 0.01), Sensor("sy", "y", 0.01)]
+    ).build()
     r = np.array([[1.0, 2.0], [1.0, 3.0]])
     d = diagnose(model, r, pfa=0.01, params={"g": {"k": np.array([2.0, 3.0])}})
     assert not np.any(d.detected)
@@ -87,7 +90,9 @@ def test_float32_follows_readings_and_agrees_with_float64():
     assert d32.nodes.statistic.dtype == jnp.float32
     np.testing.assert_allclose(d32.nodes.statistic, d64.nodes.statistic, rtol=1e-3, atol=1e-3)
     close = np.any(np.abs(np.asarray(d64.nodes.statistic - d64.nodes.threshold)) < 1e-2, axis=1)
-    np.testing.assert_array_equal(np.asarray(d32.suspects)[~close], np.asarray(d64.suspects)[~close])
+    np.testing.assert_array_equal(
+        np.asarray(d32.suspects)[~close], np.asarray(d64.suspects)[~close]
+    )
 
 
 def test_per_node_pfa_dict_and_thresholds():
@@ -116,6 +121,10 @@ def test_no_recompile_for_same_shapes():
     _, masks = candidate_masks(model)
     detect = eqx.filter_jit(eqx.debug.assert_max_traces(_detect.__wrapped__, max_traces=1))
     isolate = eqx.filter_jit(eqx.debug.assert_max_traces(_isolate.__wrapped__, max_traces=1))
+    planned = eqx.filter_jit(
+        eqx.debug.assert_max_traces(_isolate_planned.__wrapped__, max_traces=1)
+    )
+    plans = tuple(plan(model, m) for m in masks)
     for adder_out in (10.0, 0.0, 3.0):
         r = jnp.asarray(adder_gains_readings(adder_out))
         for pfa in (0.01, 0.05):
@@ -123,6 +132,7 @@ def test_no_recompile_for_same_shapes():
             table = threshold_table(model, test, r.dtype)
             detect(model, r, {}, test, table)
             isolate(model, r, {}, jnp.asarray(masks), test, table, 256)
+            planned(model, r, {}, plans, test, table)
 
 
 def test_compacted_isolation_equals_isolating_every_trial():
@@ -132,10 +142,34 @@ def test_compacted_isolation_equals_isolating_every_trial():
     r[rng.random(300) < 0.1, 4] += 1.0
     r[rng.random(300) < 0.05, 0] -= 0.7
     a = diagnose(model, r, pfa=0.01, compact=True)
-    b = diagnose(model, r, pfa=0.01, compact=False, chunk=None)
     assert 0 < int(np.sum(a.detected)) < 300
+    for method in ("planned", "vmap"):
+        b = diagnose(model, r, pfa=0.01, compact=False, method=method, chunk=64)
+        np.testing.assert_array_equal(a.suspects, b.suspects)
+        np.testing.assert_array_equal(a.isolated, b.isolated)
+
+
+def test_planned_isolation_equals_vmap_over_masks_on_the_spacecraft():
+    from scs_jax.apps.spacecraft import faults as F
+    from scs_jax.apps.spacecraft.model import spacecraft_model
+    from scs_jax.apps.spacecraft.params import SpacecraftParams
+    from scs_jax.apps.spacecraft.simulator import simulate
+
+    p = SpacecraftParams()
+    model = spacecraft_model(p)
+    faults = F.concat(
+        F.thruster_stuck_off(64, 5),
+        F.sensor_bias(64, "accel_x", 0.02),
+        F.sensor_bias(64, "cmd_3", 0.5),
+        F.no_fault(64),
+    )
+    sim = simulate(p, jax.random.PRNGKey(0), faults.n_trials, faults, dtype=jnp.float64)
+    r = np.array(sim.readings)
+    r[::7, 24] = np.nan  # a missing accelerometer now and then
+    a = diagnose(model, r, pfa=0.01, method="planned", chunk=128)
+    b = diagnose(model, r, pfa=0.01, method="vmap", chunk=128)
+    assert int(np.sum(a.detected)) > 150
     np.testing.assert_array_equal(a.suspects, b.suspects)
-    np.testing.assert_array_equal(a.isolated, b.isolated)
 
 
 @pytest.mark.parametrize(
