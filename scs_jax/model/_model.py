@@ -177,6 +177,9 @@ class Model:
         for c in comps:
             if not isinstance(c, AbstractComponent):
                 raise ValueError(f"{c!r} is not a component: subclass AbstractComponent.")
+        # Python-float parameters become arrays: jit treats non-array leaves as static,
+        # so a new gain value would otherwise recompile every kernel.
+        comps = tuple(jax.tree.map(_arrayify, c) for c in comps)
         names = [c.name for c in comps] + [s.name for s in sensors] + [g.name for g in groups]
         seen = set()
         for n in names:
@@ -302,6 +305,10 @@ class Model:
             slots=slots,
             param_fields=param_fields,
         )
+
+
+def _arrayify(x):
+    return np.asarray(x, dtype=float) if isinstance(x, float) else x
 
 
 def _array_fields(c: AbstractComponent):
