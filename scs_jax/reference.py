@@ -102,7 +102,7 @@ class _Trial:
         self.node = {name: v for v, name in enumerate(model.node_names)}
         # 0. Place sensor data: (sensor, node, reading) for the finite readings (NaN = absent).
         sigma = np.asarray(model.sensor_sigma, dtype=float)
-        self.readings = [
+        self.sensed = [
             (s, model.sensor_node[s], Value(float(z), float(sigma[s]) ** 2, f"sensor {name}"))
             for s, (name, z) in enumerate(zip(model.sensor_names, readings, strict=True))
             if np.isfinite(z)
@@ -129,7 +129,7 @@ class _Trial:
         suspended = np.asarray(suspended, dtype=bool).tolist()
         comp_off, sensor_off = suspended[: len(self.names)], suspended[len(self.names) :]
         sensed: list[list[Value]] = [[] for _ in range(self.n_nodes)]
-        for s, v, reading in self.readings:  # a suspended sensor's reading is ignored
+        for s, v, reading in self.sensed:  # a suspended sensor's reading is ignored
             if not sensor_off[s]:
                 sensed[v].append(reading)
         messages: dict[int, Value | None] = {}
@@ -153,8 +153,11 @@ class _Trial:
                 loop = " => ".join(self.label(j) for j in (*path[path.index(k) :], k))
                 raise ValueError(f"Propagation loop: {loop}")
             c, rel = relations[k]
+            if comp_off[c]:  # no information passes through a suspended component
+                messages[k] = None
+                return None
             sources = [node_to(self.node[u], c, (*path, k)) for u in rel.sources]
-            if comp_off[c] or any(s is None for s in sources):
+            if any(s is None for s in sources):
                 messages[k] = None
                 return None
             mean, jac, q = self.evaluate(k, [s.value for s in sources])
