@@ -1,0 +1,25 @@
+"""Notebooks run top to bottom in quick mode (SCS_QUICK=1) and write nothing."""
+
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parents[1]
+
+
+@pytest.mark.parametrize("name", ["02_spacecraft.ipynb"])
+def test_notebook_runs_quick(name, tmp_path, monkeypatch):
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    pytest.importorskip("ipykernel")
+    monkeypatch.setenv("SCS_QUICK", "1")
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    nb = nbformat.read(ROOT / "notebooks" / name, as_version=4)
+    client = nbclient.NotebookClient(
+        nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
+    )
+    client.execute()
+    assert os.listdir(tmp_path) == []
+    text = "".join(o.get("text", "") for c in nb.cells for o in c.get("outputs", []))
+    assert "thruster_5" in text and "detected" in text
