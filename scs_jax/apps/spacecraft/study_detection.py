@@ -131,12 +131,13 @@ def _chunks(
     chunk: int,
     **diagnose_kwargs: Any,
 ) -> Iterator[tuple[Diagnosis, np.ndarray]]:
-    """(diagnosis, faulty) per chunk, exactly as `montecarlo.run` draws and pads them."""
+    """(diagnosis, faulty) per chunk, drawn as `montecarlo.run` draws them (trial t from
+    key t of `trial_keys(seed, n_trials)`). Every chunk is padded to `chunk` rows, so a
+    small run reuses the kernels of a large one; padded rows are dropped."""
     keys = trial_keys(seed, n_trials)
-    size = min(chunk, n_trials)
     for start in range(0, n_trials, chunk):
         n = min(chunk, n_trials - start)
-        index = np.minimum(np.arange(start, start + size), start + n - 1)
+        index = np.minimum(np.arange(start, start + chunk), start + n - 1)
         trials = sample(keys[index], index)
         diag = diagnose(model, trials.readings, params=trials.params, **diagnose_kwargs)
         yield jax.tree.map(lambda a, n=n: a[:n], diag), np.asarray(trials.faulty)[:n]
@@ -276,7 +277,7 @@ def _fig20_series(
     points = []
     for i, pfa in enumerate(pfas):
         t0 = time.perf_counter()
-        # Detection only: one cheap candidate, isolated for every trial (one shape).
+        # Detection is all this study needs: one cheap candidate keeps isolation small.
         t = run(
             model,
             sample,
@@ -284,7 +285,6 @@ def _fig20_series(
             seed=_point_seed(seed, i),
             chunk_size=chunk,
             candidates=["gps"],
-            compact=False,
             pfa=pfa,
             progress=progress,
         )
@@ -303,7 +303,7 @@ def _fig20_series(
     # Structure from one chunk of nominal trials at the middle P(FA) point.
     keys = trial_keys(_point_seed(seed, len(pfas) // 2), min(chunk, trials))
     trials_0 = sample(keys, np.arange(keys.shape[0]))
-    nodes = diagnose(model, trials_0.readings, pfa=0.005, candidates=["gps"], compact=False).nodes
+    nodes = diagnose(model, trials_0.readings, pfa=0.005, candidates=["gps"]).nodes
     structure = nominal_test_structure(model, nodes)
     predicted = [predicted_system_pfa(p, structure["n_plain"], structure["n_nested"]) for p in pfas]
     for pt, pr in zip(points, predicted, strict=True):
@@ -537,8 +537,12 @@ def stuck_off_expected_extra(snr: float, pfa: float = FIG21_PFA, n_sharing: int 
     return float(1 + 2 * (n_sharing - 1) * stats.ncx2.cdf(t1, 1, snr**2))
 
 
+def _sampler64(model: CompiledModel, params: SpacecraftParams, faults: F.Faults):
+    return sampler(model, params, faults, dtype=jnp.float64)
+
+
 def _isolation_point(
-    model: CompiledModel, sample, trials: int, seed: int, chunk: int, pfa: float, thruster: str
+    model: CompiledModel, sample, trials: int, seed: int, pfa: float, thruster: str
 ) -> dict[str, Any]:
     """Metrics of one Fig. 21 point, plus the suspect-set statistics `Tally` lacks."""
     names, masks = candidate_masks(model, "singles")
@@ -548,9 +552,7 @@ def _isolation_point(
     minimal = np.isin(np.array(names), minimal_set)
     total = Tally()
     det, n_sus, correct, single, exact = [], [], [], [], []
-    for diag, faulty in _chunks(
-        model, sample, trials, seed=seed, chunk=chunk, pfa=pfa, compact=False
-    ):
+    for diag, faulty in _chunks(model, sample, trials, seed=seed, chunk=FIG21_CHUNK, pfa=pfa):
         total = total.merge(tally(diag, faulty, masks))
         sus = np.asarray(diag.suspects)
         covers = ~np.any(faulty[:, None, :] & ~masks[None, :, :], axis=2)
@@ -598,7 +600,7 @@ def fig21(
     """Degrading temperature sensors and the thruster superstructure (§4.4.2, Fig. 21).
 
     Thruster `thruster` (5) stuck off, all thrusters commanded ON, node P(FA) `pfa`
-    (0.003), `trials` faulty trials per point (1000; quick 200). SNR = (Ton − Toff)/σ_T:
+    (0.003), `trials` faulty trials per point (1000; quick 200), float64. SNR = (Ton − Toff)/σ_T:
     σ_T = 100 / SNR on every temperature sensor, in the simulator and the model alike
     (`with_sigma`: no recompile). SNR 0 is "no information": the Fig. 17 model without
     temperature sensors, which is also reported as its own line (`no_sensor`).
@@ -619,43 +621,37 @@ def fig21(
     name = THRUSTER_NAMES[F.thruster_index(thruster)]
     base = SpacecraftParams()
     faults = F.thruster_stuck_off(trials, thruster)
-    with_t = spacecraft_model(base)
-    no_t = spacecraft_model(base, temperature_sensors=False)
-    # The no-sensor line: the Fig. 17 model (temperature readings are not read).
-    no_sensor = _isolation_point(
-        no_t, sampler(no_t, base, faults), trials, _point_seed(seed, 0), FIG21_CHUNK, pfa, name
-    )
-    no_sensor["expected_extra_approx"] = stuck_off_expected_extra(0.0, pfa)
-    points = []
-    for i, snr in enumerate(snrs):
-        t0 = time.perf_counter()
-        if snr == 0:
-            point = dict(no_sensor)
-            model_name, sd = "fig17 (no temperature sensors)", math.inf
-        else:
-            sd = (base.temp_on - base.temp_off) / snr
-            p = base.replace(temp_sd=sd)
-            model = with_t.with_sigma(**{f"temp_{k}": sd for k in range(1, N_THRUSTERS + 1)})
-            point = _isolation_point(
-                model,
-                sampler(model, p, faults),
-                trials,
-                _point_seed(seed, i),
-                FIG21_CHUNK,
-                pfa,
-                name,
-            )
-            point["expected_extra_approx"] = stuck_off_expected_extra(snr, pfa)
-            model_name = "fig16"
-        points.append(
-            {
-                "snr": snr,
-                "temp_sd": sd,
-                "model": model_name,
-                **point,
-                "runtime_s": time.perf_counter() - t0,
-            }
+    with jax.enable_x64(True):  # float64, as the noise-free study: they share kernels
+        no_t = spacecraft_model(base, temperature_sensors=False)
+        # The no-sensor line: the Fig. 17 model (temperature readings are not read).
+        no_sensor = _isolation_point(
+            no_t, _sampler64(no_t, base, faults), trials, _point_seed(seed, 0), pfa, name
         )
+        no_sensor["expected_extra_approx"] = stuck_off_expected_extra(0.0, pfa)
+        with_t = spacecraft_model(base)
+        points = []
+        for i, snr in enumerate(snrs):
+            t0 = time.perf_counter()
+            if snr == 0:
+                point = dict(no_sensor)
+                model_name, sd = "fig17 (no temperature sensors)", math.inf
+            else:
+                sd = (base.temp_on - base.temp_off) / snr
+                p = base.replace(temp_sd=sd)
+                model = with_t.with_sigma(**{f"temp_{k}": sd for k in range(1, N_THRUSTERS + 1)})
+                sample = _sampler64(model, p, faults)
+                point = _isolation_point(model, sample, trials, _point_seed(seed, i), pfa, name)
+                point["expected_extra_approx"] = stuck_off_expected_extra(snr, pfa)
+                model_name = "fig16"
+            points.append(
+                {
+                    "snr": snr,
+                    "temp_sd": sd,
+                    "model": model_name,
+                    **point,
+                    "runtime_s": time.perf_counter() - t0,
+                }
+            )
     report = {
         "study": "fig21",
         "thruster": name,
@@ -929,7 +925,7 @@ def noise_free(
             names, masks = candidate_masks(model, "singles")
             sus, det, faulty = [], [], []
             for diag, fy in _chunks(
-                model, sample, len(rows), seed=seed, chunk=NOISE_FREE_CHUNK, pfa=pfa, compact=False
+                model, sample, len(rows), seed=seed, chunk=NOISE_FREE_CHUNK, pfa=pfa
             ):
                 sus.append(np.asarray(diag.suspects))
                 det.append(np.asarray(diag.detected))
