@@ -19,6 +19,7 @@ from jax import Array
 from .consistency import AbstractConsistencyTest, ChiSquare
 from .model import CompiledModel
 from .parity import node_wls
+from .sharding import shard_trials
 from .suspensions import candidate_masks
 
 __all__ = ["Diagnosis", "NodeStats", "Values", "check", "detect", "diagnose", "propagate"]
@@ -393,6 +394,7 @@ def diagnose(
     compact: bool = True,
     chunk: int = 256,
     method: str = "auto",
+    devices: Sequence[jax.Device] | None = None,
 ) -> Diagnosis:
     """Detect and isolate faults for a batch of trials (thesis Fig. 8), all at once.
 
@@ -412,6 +414,8 @@ def diagnose(
             suspension can change (exact; fastest to run, slower to compile); "vmap"
             evaluates the whole model under every mask with `vmap`; "auto" plans up to
             128 candidates.
+        devices: shard trials across these devices (`scs_jax.sharding`); the batch
+            and `chunk` must be divisible by their number. Results equal one device's.
 
     Detection compiles once per model and batch shape; isolation once per model,
     candidate set and method.
@@ -420,7 +424,8 @@ def diagnose(
     names, masks = candidate_masks(model, candidates)
     p = _validate_params(model, params, readings.shape[0])
     table = _thresholds(model, test, readings.dtype)
-    nodes = _detect(model, readings, p, test, table)
+    place = (lambda t: t) if devices is None else (lambda t: shard_trials(t, devices))
+    nodes = _detect(model, *place((readings, p)), test, table)
     detected = jnp.any(nodes.reject, axis=-1)
     if method not in ("auto", "planned", "vmap"):
         raise ValueError(f"method must be 'auto', 'planned' or 'vmap'; got {method!r}.")
@@ -445,7 +450,7 @@ def diagnose(
     for start in range(0, which.size, chunk):
         block = which[start : start + chunk]
         take = np.concatenate([block, np.full(chunk - block.size, block[-1])])
-        sub = jax.tree.map(lambda a: a[take], (readings, p))
+        sub = place(jax.tree.map(lambda a, take=take: a[take], (readings, p)))
         consistent[block] = np.asarray(kernel(*sub))[: block.size]
     suspects = jnp.asarray(consistent) & detected[:, None]
     return Diagnosis(detected, suspects, jnp.any(suspects, axis=-1), nodes, names, model.node_names)
