@@ -54,6 +54,7 @@ class Tally(NamedTuple):
     extra: int = 0  # suspects beyond one covering suspect, over detected faulty trials
     isolation_failed: int = 0  # detected trials (any) with no suspect
     any_detected: int = 0  # detected trials, nominal or faulty
+    extra_correct: int = 0  # suspects beyond the covering one, over correct isolations
 
     def merge(self, other: Tally) -> Tally:
         return Tally(*(a + b for a, b in zip(self, other, strict=True)))
@@ -85,6 +86,7 @@ def tally(diag: Diagnosis, faulty: np.ndarray, masks: np.ndarray) -> Tally:
         extra=int((n_sus - correct)[df].sum()),
         isolation_failed=int((det & ~np.asarray(diag.isolated)).sum()),
         any_detected=int(det.sum()),
+        extra_correct=int((n_sus - 1)[df & correct].sum()),
     )
 
 
@@ -110,7 +112,9 @@ def metrics(t: Tally, *, c1: float = 1.0, c2: float = 1.0, level: float = 0.95) 
         quadrature (independent trial sets).
     correct_isolation_detected / _all: correct isolations over detected faulty trials /
         over all faulty trials (SPEC §10.9: both denominators).
-    mean_suspects, mean_extra_suspects: over detected faulty trials.
+    mean_suspects, mean_extra_suspects: over detected faulty trials (a trial with no
+        suspect counts 0 extra); mean_extra_suspects_correct: over correct isolations
+        (the size of the superstructure beyond the faulty object).
     isolation_failed: detected trials (nominal or faulty) with no suspect, over detected.
     """
     pfa = wilson(t.false_alarms, t.nominal, level)
@@ -127,6 +131,7 @@ def metrics(t: Tally, *, c1: float = 1.0, c2: float = 1.0, level: float = 0.95) 
     out["correct_isolation_all"] = list(wilson(t.correct, t.faulty, level))
     out["mean_suspects"] = t.suspects / t.detected if t.detected else math.nan
     out["mean_extra_suspects"] = t.extra / t.detected if t.detected else math.nan
+    out["mean_extra_suspects_correct"] = t.extra_correct / t.correct if t.correct else math.nan
     out["isolation_failed"] = list(wilson(t.isolation_failed, t.any_detected, level))
     return out
 

@@ -33,13 +33,14 @@ def test_chunked_equals_unchunked(setup):
 
 def test_metrics_match_hand_computation():
     t = Tally(nominal=1000, false_alarms=30, faulty=500, detected=490, correct=480,
-              suspects=980, extra=500, isolation_failed=5, any_detected=520)
+              suspects=980, extra=500, isolation_failed=5, any_detected=520, extra_correct=480)
     m = metrics(t)
     assert m["pfa"][0] == 0.03 and m["pmd"][0] == 0.02
     assert m["fom"][0] == pytest.approx(1 - (0.03 + 0.02) / 2)
     assert m["correct_isolation_detected"][0] == pytest.approx(480 / 490)
     assert m["correct_isolation_all"][0] == pytest.approx(480 / 500)
     assert m["mean_extra_suspects"] == pytest.approx(500 / 490)
+    assert m["mean_extra_suspects_correct"] == pytest.approx(1.0)
     ci = binomtest(30, 1000).proportion_ci(0.95, method="wilson")
     assert m["pfa"][1] == pytest.approx(ci.low, rel=1e-9)
     assert m["pfa"][2] == pytest.approx(ci.high, rel=1e-9)
