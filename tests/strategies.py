@@ -1,12 +1,14 @@
 """Random small constraint models with simulated readings, for the reference-equivalence tests.
 
-`random_case(topology, variant)` declares a random loop-free model (a tree in the
+`random_case(topology, variant)` declares a random loop-free model: a tree in the
 component–node graph, grown one component at a time, each joining one existing node to
-new ones), simulates its true node values from random free inputs per trial, adds
-sensor noise, and injects random faults (sensor biases, stuck sensors, component faults,
-sometimes two at once) and missing readings (NaN). A component fault is simulated by
-perturbing the world the readings come from: a node the component computes is offset,
-and everything downstream follows.
+new ones; in every third topology a last component joins two existing nodes (a
+non-tree; if its reverse relations close a propagation loop, build() rejects it and it
+is kept forward-only). It simulates the true node values from random free inputs per
+trial, adds sensor noise, and injects random faults (sensor biases, stuck sensors,
+component faults, sometimes two at once) and missing readings (NaN). A component fault
+is simulated by perturbing the world the readings come from: a node the component
+computes is offset, and everything downstream follows.
 
 Two random streams: `topology` fixes the structure (components, ports, relations,
 sensors per node, groups, which fields vary per trial, user functions), `variant` every
@@ -38,6 +40,7 @@ class RandomCase:
     ft: np.ndarray  # [n_nodes], FixedThreshold thresholds (node units)
     percent: np.ndarray  # [n_nodes], Percent thresholds (percent)
     faults: list[str]  # per trial, what was injected
+    loop: str | None  # build()'s error for the join that closed a propagation loop, if any
 
 
 class _World:
@@ -215,6 +218,29 @@ def _function(w: _World, name: str, node: str) -> None:
     w.add(comp, step)
 
 
+def _join(w: _World, name: str) -> str | None:
+    """A last component reading two existing nodes: the graph is no longer a tree. With
+    its reverse relations it usually closes a propagation loop (build() rejects it: the
+    error is returned, and the join is kept forward-only); forward-only, it never does."""
+    x = [str(n) for n in w.top.choice(w.nodes, 2, replace=False)]
+    A = w.par.choice([-1.0, 1.0], (1, 2)) * w.par.uniform(0.3, 2.0, (1, 2))
+    b, q, y = w.par.uniform(-1.0, 1.0, 1), np.array([w.q()]), w.new_node()
+
+    def step(v, off):
+        v[y] = A[0, 0] * v[x[0]] + A[0, 1] * v[x[1]] + b[0] + off
+
+    reverse, loop = bool(w.top.random() < 0.7), None
+    if reverse:
+        try:
+            Model([*w.components, Linear(name, x, (y,), A, b, q)]).build()
+        except ValueError as e:
+            if "Propagation loop" not in str(e):
+                raise
+            reverse, loop = False, str(e)
+    w.add(Linear(name, x, (y,), A, b, q, reverse=reverse), step)
+    return loop
+
+
 _KINDS = {"gain": _gain, "adder": _adder, "linear": _linear, "function": _function}
 
 
@@ -228,9 +254,11 @@ def random_case(
     w = _World(top, par, batch)
     start, x0 = w.new_node(), w.free()
     w.steps.append(lambda v, off: v.__setitem__(start, x0))  # step 0; component i: i + 1
-    for i in range(int(top.integers(2, max_components + 1))):
+    n_comp = int(top.integers(2, max_components + 1))
+    for i in range(n_comp):
         kind = list(_KINDS)[int(top.integers(len(_KINDS)))]
         _KINDS[kind](w, f"c{i}_{kind}", w.nodes[int(top.integers(len(w.nodes)))])
+    loop = _join(w, f"c{n_comp}_join") if topology % 3 == 2 else None  # a third: non-trees
     comps = w.components
     nominal = w.simulate({})
     scale = {n: float(np.sqrt(np.mean(nominal[n] ** 2))) + 0.1 for n in w.nodes}
@@ -291,4 +319,5 @@ def random_case(
         ft=noise * par.uniform(2.0, 8.0, len(w.nodes)),
         percent=100 * noise / size * par.uniform(2.0, 8.0, len(w.nodes)),
         faults=faults,
+        loop=loop,
     )

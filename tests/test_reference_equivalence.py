@@ -8,8 +8,9 @@ readings with random faults and missing values. Engine (float64, jacfwd) and ref
 and reject, and on every node statistic to RTOL, ATOL (inf where inf).
 
 Tolerance: the reference's central differences give Jacobians to ~1e-10 relative, so
-variances and D agree to ~2e-10 (the worst over 36 models here, and over 180 in a
-60-topology sweep, is ~2.4e-10); RTOL = ATOL = 1e-9. Estimates: see `assert_equivalent`.
+variances and D agree to a few 1e-10: |ΔD| / max(|D|, 1) is at most 2.4e-10 over the
+36 default models and 7.1e-10 over 180 (SCS_REFERENCE_TOPOLOGIES=60, VARIANTS=3);
+RTOL = ATOL = 1e-9. Estimates: see `assert_equivalent`.
 A decision may legitimately differ only where a statistic lies within that tolerance of
 its threshold in some suspension; such trials would be excluded and counted (none are).
 
@@ -193,6 +194,18 @@ def test_missing_sensor_diagnoses_as_the_model_without_it():
             np.testing.assert_array_equal(x, y)
 
 
+def test_random_joins_that_close_a_loop_are_rejected_by_build():
+    loops = [_case(t)[0].loop for t in range(TOPOLOGIES)]
+    joins = [
+        [c.name for c in _case(t)[0].declared.components if "join" in c.name]
+        for t in range(TOPOLOGIES)
+    ]
+    assert any(loops), "no random join closed a loop: widen the sweep"
+    for loop, join in zip(loops, joins, strict=True):
+        if loop is not None:
+            assert loop.startswith("Propagation loop: ") and f"'{join[0]}: " in loop
+
+
 def test_loopy_model_is_rejected_by_build_and_by_the_reference():
     sensors = [Sensor("su", "u", 0.1), Sensor("sm", "m", 0.1)]
     loopy = Model([Gain("g1", "u", "m", k=2.0), Gain("g2", "u", "m", k=3.0)], sensors)
@@ -232,12 +245,6 @@ def test_node_without_values_has_infinite_variance():
     assert not bool(eng.detected[0]) and not bool(ref.detected[0])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Gain keeps k and q as Python floats (model/_components.py, Gain.__init__: "
-    "`self.k, self.q = k, q`); eqx.filter_jit treats non-array leaves as static, so every "
-    "new gain value recompiles the engine. Linear stores np arrays and does not.",
-)
 def test_a_new_gain_value_compiles_nothing(caplog):
     def build(k):
         sensors = [Sensor("su", "u", 0.1), Sensor("sm", "m", 0.1)]
