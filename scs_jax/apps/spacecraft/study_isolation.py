@@ -59,7 +59,7 @@ import numpy as np
 from jax import Array
 
 from ...consistency import FixedThreshold
-from ...engine import diagnose
+from ...engine import detect, diagnose
 from ...model import AbstractComponent, CompiledModel, Group, Model, Relation, Sensor
 from ...montecarlo import metrics, run, trial_keys
 from ...single_node import optimal_ft_threshold
@@ -87,8 +87,9 @@ __all__ = [
 
 BIAS_UNIT = 0.00212
 """m/s²: Table 2's accelerometer σ (MIMU); §4.4.3's bias is 9 × this, §4.4.4's ratio × this."""
-DEFAULT_PFAS = tuple(float(p) for p in np.logspace(-4, -1, 13))
-"""Node P(FA) of the ROC sweeps: 1e-4 … 0.1, four per decade."""
+DEFAULT_PFAS = tuple(float(p) for p in np.logspace(-6, -1, 21))
+"""Node P(FA) of the ROC sweeps: 1e-6 … 0.1, four per decade (the low end traces the
+LN200 and F/σ_env = 10 curves up towards the top of Figs. 22 and 24)."""
 QUICK_PFAS = (1e-4, 1e-3, 1e-2, 1e-1)
 DEFAULT_TRIALS, QUICK_TRIALS = 1000, 100
 MAX_CHUNK = 2000  # trials per diagnose call (nominal and faulty interleaved)
@@ -185,16 +186,11 @@ def _forward_only(model: CompiledModel) -> CompiledModel:
 def accel_study_model(
     params: SpacecraftParams | None = None, *, gps_to_accel: bool = True
 ) -> CompiledModel:
-    """The Fig. 16 model of `params`, its float parameters as arrays.
-
-    Arrays, not Python floats, so that models of the same structure built from other
-    σ's (σ_env, σ_accel) reuse one compiled kernel. `gps_to_accel=False`: integrators
-    without the reverse Eq. 4.25 (see the module docstring).
-    """
+    """The Fig. 16 model of `params`; `gps_to_accel=False`: its integrators without the
+    reverse Eq. 4.25 (see the module docstring). Same structure, same compiled kernels,
+    whatever the σ's."""
     model = spacecraft_model(params)
-    if not gps_to_accel:
-        model = _forward_only(model)
-    return jax.tree.map(lambda x: jnp.asarray(x) if isinstance(x, float) else x, model)
+    return model if gps_to_accel else _forward_only(model)
 
 
 def accel_node_sigmas(
@@ -272,12 +268,12 @@ def _chunks(sample, trials: int, seed: int):
         yield np.asarray(t.readings), np.asarray(t.faulty).any(axis=1), n
 
 
-def _node_statistics(model, sample, trials: int, seed: int, **diagnose_kwargs):
+def _node_statistics(model, sample, trials: int, seed: int, **detect_kwargs):
     """Unsuspended node statistics of all 2·trials trials: (statistic, dof [n, n_nodes],
     faulty [n])."""
     stat, dof, faulty = [], [], []
     for readings, f, n in _chunks(sample, trials, seed):
-        nodes = diagnose(model, readings, **diagnose_kwargs).nodes
+        nodes = detect(model, readings, **detect_kwargs)
         stat.append(np.asarray(nodes.statistic)[:n])
         dof.append(np.asarray(nodes.dof)[:n])
         faulty.append(f[:n])
@@ -314,7 +310,7 @@ def _diagnostics(
     sets = Counter(tuple(diag.suspect_names(int(t))) for t in df)
     cut = readings.copy()
     cut[:, model.sensor_names.index(sensor)] = np.nan
-    still = np.asarray(diagnose(model, cut, **diagnose_kwargs).nodes.reject)[faulty]
+    still = np.asarray(detect(model, cut, **diagnose_kwargs).reject)[faulty]
     return {
         "trials": {"nominal": int((~faulty).sum()), "faulty": int(faulty.sum())},
         "nominal_node_fa": _rates(rej[~faulty], model.node_names),
@@ -871,8 +867,7 @@ def fig27(
         target = fit["slope"] * scs_pfa + fit["intercept"]
         model = accel_study_model(params, gps_to_accel=gps_to_accel)
         nominal = sampler(model, params, _fault_batch(params, trials, "accel_x", 0.0))
-        # nothing is detected at P(FA) 1e-12: statistics only, no isolation
-        stat, dof, _ = _node_statistics(model, nominal, trials, seed, pfa=1e-12)
+        stat, dof, _ = _node_statistics(model, nominal, trials, seed, pfa=scs_pfa)
         matched = pfa_for_system_rate(stat, dof, target)
         v = _fig27_study(
             params, ratios, trials, seed, **{**kw, "scs_pfa": matched}, methods=("scs",)
@@ -1050,6 +1045,16 @@ def _plot_fig27(report: dict):
                     mark + ls,
                     label=f"{method.upper()} ({trials} trials)",
                 )
+        matched = report["variants"].get("scs_system_pfa_matched")
+        if matched is not None:
+            pts = matched["scs"]["fresh"]
+            ax.plot(
+                [p["ratio"] for p in pts],
+                [p[key][0] for p in pts],
+                "s:",
+                color="grey",
+                label=f"SCS at node P(FA) {matched['node_pfa']:.5f}: the thesis's system P(FA)",
+            )
         ax.axhline(0.95, color="grey", lw=0.8, ls=":")
         ax.set(xlabel="fault bias / MIMU σ", title=title)
         ax.grid(alpha=0.3)
