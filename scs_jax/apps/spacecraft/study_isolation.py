@@ -1013,13 +1013,13 @@ def _plot_roc(report: dict):
             alpha=0.7,
             label=f"{label}, of all faulty",
         )
-    roc.axvline(PLOTTED_PFA, color="grey", lw=0.8, ls=":")
     roc.set(xlabel="P(FA) (system)", ylabel="P(MD)", title="ROC over node P(FA)")
     iso.set(
         xlabel="P(FA) (system)", ylabel="correct isolation", title="faulty sensor among suspects"
     )
     iso.axhline(0.95, color="grey", lw=0.8, ls=":")
     for ax in (roc, iso):
+        ax.set_xlim(-0.002, PLOTTED_PFA + 0.005)  # the thesis's range; the rest is in the CSV
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     return fig
