@@ -588,7 +588,8 @@ def _step(
         return loss, (r, g)
 
     (loss, (r, g)), grad = jax.value_and_grad(loss_fn, has_aux=True)(theta)
-    updates, opt_state = optimizer.update(grad, opt_state, theta)
+    with jax.numpy_dtype_promotion("standard"):  # optax mixes Python floats and int32 counts
+        updates, opt_state = optimizer.update(grad, opt_state, theta)
     new = param.project(optax.apply_updates(theta, updates))
     if bound is not None:
         mult = jnp.maximum(mult + penalty * g, 0.0)
@@ -602,8 +603,8 @@ _step_jit = jax.jit(
 
 
 def _calibrate(param, theta, p, max_dof, weights, c1, c2, bound, bound_z):
-    """Shift θ by one common s ≤ 0 (bisection) until the hard training P(FA) +
-    bound_z·se ≤ bound. Returns θ unchanged when it already holds."""
+    """Shift θ by one common s ≤ 0 (bisection) until the hard P(FA) of the calibration
+    trials + bound_z·se ≤ bound. Returns (θ, s); s = 0 when it already holds."""
     n_nom = int(np.sum(np.asarray(p.mode) < 0))
 
     def ok(s):
@@ -613,18 +614,30 @@ def _calibrate(param, theta, p, max_dof, weights, c1, c2, bound, bound_z):
 
     good, _ = ok(0.0)
     if good:
-        return theta
+        return theta, 0.0
     lo, hi = -60.0, 0.0  # shifts of the logits; -60 reaches pfa_min from anywhere
     best = ok(lo)[1]
     for _ in range(40):
         mid = (lo + hi) / 2
         good, th = ok(mid)
         lo, hi, best = (mid, hi, th) if good else (lo, mid, best)
-    return best
+    return best, lo
 
 
 def _columns(stats: TrialStats, cols: np.ndarray) -> TrialStats:
     return TrialStats(stats.statistic[:, cols], stats.dof[:, cols], stats.mode, stats.max_dof)
+
+
+def _rows(stats: TrialStats, rows: np.ndarray) -> TrialStats:
+    return TrialStats(stats.statistic[rows], stats.dof[rows], stats.mode[rows], stats.max_dof)
+
+
+def _split_nominal(stats: TrialStats) -> tuple[TrialStats, TrialStats]:
+    """(training, calibration): every other nominal trial goes to calibration."""
+    nominal = np.flatnonzero(np.asarray(stats.mode) < 0)
+    held = np.zeros(stats.n_trials, bool)
+    held[nominal[1::2]] = True
+    return _rows(stats, np.flatnonzero(~held)), _rows(stats, np.flatnonzero(held))
 
 
 def tune(
@@ -641,6 +654,7 @@ def tune(
     max_system_pfa: float | None = None,
     bound_z: float = 0.0,
     penalty: float = 10.0,
+    calibration: TrialStats | None = None,
 ) -> TuneResult:
     """Tune per-node thresholds by gradient descent on the surrogate −FOM.
 
@@ -656,11 +670,16 @@ def tune(
         tau: surrogate temperature on the log scale: constant, (start, end) annealed
             geometrically, or a function of the step.
         c1, c2: FOM costs of false alarms and missed detections (Eq. 3.6).
-        max_system_pfa: optional bound on the system P(FA); the surrogate P(FA) +
-            `bound_z` standard errors (binomial, over the nominal trials) must stay below
-            it (augmented Lagrangian, penalty parameter `penalty`); at the end the tuned
-            θ are shifted together, if needed, until the hard training rate meets it
-            (on the last batch, for fresh trials).
+        max_system_pfa: optional bound on the system P(FA): P(FA) + `bound_z` binomial
+            standard errors must not exceed it. During the descent: an augmented
+            Lagrangian (penalty parameter `penalty`) on the training P(FA). At the end,
+            the tuned θ are shifted together, if needed, until the hard P(FA) of
+            *calibration* trials meets it: thresholds tuned on a set fit its nominal
+            trials, so that set's P(FA) is optimistic (it underestimates a held-out
+            one), and a bound checked there would not hold on fresh trials.
+        calibration: the trials for that final check (their nominal ones). Default:
+            every other nominal trial of `data`, kept from the optimizer; with fresh
+            trials, one more batch, `data(steps)`.
 
     Only nodes tested (dof ≥ 1) in some trial of the (first) batch are tuned; the others
     keep their initial values. Returns a `TuneResult` (the final iterate).
@@ -685,6 +704,8 @@ def tune(
             f"data must be a TrialStats or a function step -> TrialStats; got {stats!r}."
         )
     w_np = _weights(weights, stats)
+    if max_system_pfa is not None and calibration is None and not fresh:
+        stats, calibration = _split_nominal(stats)
     dtype = jnp.result_type(stats.statistic)
     if not jnp.issubdtype(dtype, jnp.floating):
         dtype = jnp.result_type(float)
@@ -694,7 +715,8 @@ def tune(
     cols = np.flatnonzero(tested)
     full = np.array(param.project(param.init(init, stats.n_nodes).astype(dtype)))
     theta = jnp.asarray(full[cols])
-    opt_state = optimizer.init(theta)
+    with jax.numpy_dtype_promotion("standard"):
+        opt_state = optimizer.init(theta)
     mult = jnp.zeros((), dtype)
     bound = None if max_system_pfa is None else float(max_system_pfa)
     statics = dict(
@@ -727,8 +749,16 @@ def tune(
         full[cols] = np.asarray(theta)
         hist["values"].append(param.values(full))
         theta, mult = new, mult_new
+    shift = 0.0
     if bound is not None:
-        theta = _calibrate(param, theta, prepared, stats.max_dof, w, c1, c2, bound, float(bound_z))
+        cal = data(steps) if fresh and calibration is None else calibration
+        if np.sum(np.asarray(cal.mode) < 0) == 0:
+            raise ValueError("calibration holds no nominal trials.")
+        p_cal = _prepare_jit(_columns(cal, cols), dtype)
+        theta, shift = _calibrate(
+            param, theta, p_cal, stats.max_dof, w, c1, c2, bound, float(bound_z)
+        )
+    hist["calibration_shift"] = [shift]
     full[cols] = np.asarray(theta)
     history = {k: np.asarray(v) for k, v in hist.items()}
     return TuneResult(

@@ -1,0 +1,338 @@
+"""Per-node threshold tuning (issue #5): the surrogate's gradients against finite
+differences, masking (dof 0, D = inf, NaN), untested nodes, exact coordinate search, the
+analytic baseline, and on the spacecraft: held-out gain over the best uniform P(FA), the
+system P(FA) bound on held-out trials, the benchmark's outputs and the notebook."""
+
+import importlib.util
+import json
+import math
+import os
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+import scipy.stats
+
+from scs_jax import tuning as tu
+from scs_jax.consistency import ChiSquare
+from scs_jax.stats import optimal_pfa
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _synthetic(seed=0, n_nominal=600, per_mode=300, special=True):
+    """Four nodes: 0 (dof 1) and 1 (dof 2) see mode 0 and mode 1, node 2 (dof 3) sees
+    mode 1 only, node 3 is never tested. Optionally a D = +inf, a NaN, a D = 0, and a
+    trial where node 1 has dof 1 (a missing value)."""
+    rng = np.random.default_rng(seed)
+    dofs = np.array([1, 2, 3, 0])
+    lam = np.array([[9.0, 6.0, 0.0, 0.0], [4.0, 8.0, 10.0, 0.0]])
+    mode = np.concatenate([np.full(n_nominal, -1), np.zeros(per_mode, int), np.ones(per_mode, int)])
+    nc = np.where(mode[:, None] >= 0, lam[np.maximum(mode, 0)], 0.0)
+    dof = np.broadcast_to(dofs, (mode.size, 4)).copy()
+    stat = np.where(dof > 0, rng.noncentral_chisquare(np.maximum(dof, 1), nc), 0.0)
+    if special:
+        stat[n_nominal, 0] = np.inf  # exact-value conflict in a faulty trial
+        stat[1, 2] = np.nan  # a NaN statistic never rejects
+        stat[2, 1] = 0.0
+        dof[3, 1] = 1  # a missing value: node 1 has dof 1 in trial 3
+    return tu.TrialStats(
+        jnp.asarray(stat), jnp.asarray(dof, jnp.int32), jnp.asarray(mode, jnp.int32), 3
+    )
+
+
+W = np.array([0.7, 0.3])
+
+
+def test_surrogate_gradient_matches_finite_differences():
+    stats = _synthetic()
+    theta = jnp.log(jnp.array([0.02, 0.05, 0.01, 0.01])) - jnp.log1p(
+        -jnp.array([0.02, 0.05, 0.01, 0.01])
+    )
+    for tau in (0.5, 0.1):
+
+        def f(th, tau=tau):
+            return tu.rates(th, stats, W, tau=tau).fom
+
+        g = np.asarray(jax.grad(f)(theta))
+        assert np.all(np.isfinite(g))
+        assert g[3] == 0.0  # never tested: no gradient
+        eps = 1e-5
+        for i in range(3):
+            e = jnp.zeros(4).at[i].set(eps)
+            fd = (float(f(theta + e)) - float(f(theta - e))) / (2 * eps)
+            assert g[i] == pytest.approx(fd, rel=1e-6, abs=1e-9), (tau, i)
+
+
+def test_gradient_finite_at_extreme_pfa_and_inf():
+    stats = _synthetic()
+    for p in (1e-12, 0.5):
+        theta = jnp.full(4, math.log(p) - math.log1p(-p))
+        g = jax.grad(lambda th: tu.rates(th, stats, W, tau=0.05).fom)(theta)
+        assert np.all(np.isfinite(np.asarray(g)))
+
+
+def test_surrogate_tends_to_hard_rates():
+    stats = _synthetic(special=False)
+    theta = jnp.full(4, math.log(0.03 / 0.97))
+    hard = tu.rates(theta, stats, W)
+    soft = tu.rates(theta, stats, W, tau=1e-6)
+    np.testing.assert_allclose(np.asarray(soft.pmd_modes), np.asarray(hard.pmd_modes), atol=1e-9)
+    assert float(soft.pfa) == pytest.approx(float(hard.pfa), abs=1e-9)
+
+
+def test_hard_rates_by_hand():
+    stats = _synthetic()
+    pfa = np.array([0.02, 0.05, 0.01, 0.3])
+    r = tu.rates(jnp.log(pfa / (1 - pfa)), stats, W)
+    stat, dof, mode = (np.asarray(x) for x in (stats.statistic, stats.dof, stats.mode))
+    thr = scipy.stats.chi2.isf(pfa[None, :], np.maximum(dof, 1))
+    with np.errstate(invalid="ignore"):
+        det = np.any((dof > 0) & (stat > thr), axis=1)
+    assert float(r.pfa) == pytest.approx(det[mode < 0].mean(), abs=1e-12)
+    pmd = [1 - det[mode == k].mean() for k in (0, 1)]
+    np.testing.assert_allclose(np.asarray(r.pmd_modes), pmd, atol=1e-12)
+    assert float(r.fom) == pytest.approx(1 - (det[mode < 0].mean() + W @ pmd) / 2, abs=1e-12)
+
+
+def test_tune_keeps_untested_nodes_and_improves():
+    stats = _synthetic(special=False)
+    init = np.array([0.01, 0.01, 0.01, 0.123])
+    res = tu.tune(stats, W, init=init, steps=60)
+    assert res.values[3] == pytest.approx(0.123, rel=1e-12)
+    assert list(res.tested) == [True, True, True, False]
+    assert res.history["hard_fom"][-1] >= res.history["hard_fom"][0]
+    assert res.history["values"].shape == (60, 4)
+    assert np.all(np.isfinite(res.history["loss"]))
+    # the returned test is the engine's, with these P(FA)
+    np.testing.assert_allclose(np.asarray(res.test.pfa), res.values)
+
+
+def test_tune_accepts_any_optax_transformation_and_does_not_retrace():
+    stats = _synthetic(special=False)
+    opt = optax.chain(optax.clip_by_global_norm(1.0), optax.sgd(5.0, momentum=0.9))
+    res = tu.tune(stats, W, optimizer=opt, steps=5, tau=0.2)
+    assert np.all(np.isfinite(res.theta))
+    size = tu._step_jit._cache_size()
+    tu.tune(stats, W, optimizer=opt, steps=5, tau=0.2, init=0.02)
+    assert tu._step_jit._cache_size() == size
+
+
+def test_tune_fresh_trials_each_step():
+    batches = {}
+
+    def data(step):
+        batches[step] = _synthetic(seed=step, special=False)
+        return batches[step]
+
+    res = tu.tune(data, W, steps=8, tau=(0.3, 0.1))
+    assert sorted(batches) == list(range(8))
+    assert np.all(np.isfinite(res.values)) and res.values[3] == pytest.approx(0.01)
+
+
+def test_bound_is_met_on_training():
+    stats = _synthetic(special=False, n_nominal=2000)
+    res = tu.tune(stats, W, steps=40, max_system_pfa=0.02)
+    assert float(tu.rates(res.theta, stats, W).pfa) <= 0.02
+    assert "multiplier" in res.history
+
+
+def test_ft_parametrization_and_tune_ft():
+    rng = np.random.default_rng(1)
+    mode = np.concatenate([np.full(400, -1), np.zeros(200, int)])
+    r = np.abs(rng.normal(size=(600, 2))) * np.array([1.0, 10.0])
+    r[mode == 0, 0] += 3.0
+    stats = tu.TrialStats(
+        jnp.asarray(r), jnp.ones((600, 2), jnp.int32), jnp.asarray(mode, jnp.int32), 1
+    )
+    res = tu.tune_ft(stats, [1.0], steps=30)
+    det = np.any(r > res.values[None, :], axis=1)
+    fom = 1 - (det[mode < 0].mean() + (1 - det[mode == 0].mean())) / 2
+    assert float(tu.rates(res.theta, stats, [1.0], param=tu.LogThreshold()).fom) == pytest.approx(
+        fom
+    )
+    assert fom > 0.9
+    assert res.values[1] > r[:, 1].max()  # the uninformative node is switched off
+
+
+def _brute_node(stats, w, param, cuts, i):
+    """Best hard cost over every cut of node i, the others fixed."""
+    scores = param.scores(stats.statistic, stats.dof)
+    s = np.unique(scores[:, i][np.isfinite(scores[:, i])])
+    lo, hi = param.cut_range()
+    cands = np.concatenate([[lo], (s[:-1] + s[1:]) / 2, [param.top_cut(s[-1])]])
+    best = -np.inf
+    for c in cands:
+        cc = cuts.copy()
+        cc[i] = c
+        best = max(best, float(tu.rates(param.from_cut(cc), stats, w, param=param).fom))
+    return best
+
+
+def test_coordinate_search_is_coordinatewise_optimal():
+    stats = _synthetic(special=False, n_nominal=300, per_mode=150)
+    param = tu.PfaLogits()
+    res = tu.coordinate_search(stats, W, init=0.01)
+    fom = float(tu.rates(res.theta, stats, W).fom)
+    cuts = param.cut(res.theta)
+    for i in range(3):
+        assert _brute_node(stats, W, param, cuts, i) <= fom + 1e-12
+
+
+def test_chi2_logsf_closed_form_matches_scipy():
+    x = np.array([0.0, 1e-3, 0.5, 3.0, 30.0, 300.0])
+    for k in (1, 2, 3, 4, 7, 60):
+        got = tu._chi2_logsf_int(x, np.full(x.size, k))
+        want = np.array([float(scipy.stats.chi2.logsf(v, k)) for v in x])
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14)
+    # Far beyond scipy's underflow: exact for dof 2 (sf = e^(-x/2)), finite for dof 1.
+    far = tu._chi2_logsf_int(np.array([3000.0, 3000.0, np.inf]), np.array([2, 1, 2]))
+    assert far[0] == pytest.approx(-1500.0, rel=1e-15)
+    assert -1500.0 - 5 < far[1] < -1500.0 and far[2] == -np.inf
+
+
+def test_analytic_pfa_uses_the_weakest_visible_fault():
+    stats = _synthetic(special=False, n_nominal=2000, per_mode=4000)
+    pfa, lam = tu.analytic_pfa(stats, 2)
+    # λ estimated by moments: within 4 standard errors (var of ncx2 = 2(k + 2λ)).
+    for i, (k, true) in enumerate(((1, 4.0), (2, 6.0), (3, 10.0))):
+        assert lam[i] == pytest.approx(true, abs=4 * math.sqrt(2 * (k + 2 * true) / 4000))
+        assert pfa[i] == pytest.approx(float(optimal_pfa(k, lam[i])), rel=1e-12)
+    assert pfa[3] == 0.01  # untested: the default
+
+
+def test_errors():
+    stats = _synthetic(special=False)
+    with pytest.raises(ValueError, match="weights must be a non-empty 1-D array"):
+        tu.rates(jnp.zeros(4), stats, [])
+    with pytest.raises(ValueError, match="stats hold fault mode 1 but weights give only 1"):
+        tu.rates(jnp.zeros(4), stats, [1.0])
+    with pytest.raises(ValueError, match="stats hold no trials of mode 2"):
+        tu.rates(jnp.zeros(4), stats, [1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match="tau must be > 0"):
+        tu.rates(jnp.zeros(4), stats, W, tau=0.0)
+    with pytest.raises(ValueError, match=r"init P\(FA\) must lie in"):
+        tu.tune(stats, W, init=0.9)
+    with pytest.raises(ValueError, match="optimizer must be an optax.GradientTransformation"):
+        tu.tune(stats, W, optimizer="adam")
+    with pytest.raises(ValueError, match="steps must be an int >= 1"):
+        tu.tune(stats, W, steps=0)
+    with pytest.raises(ValueError, match=r"max_system_pfa must lie in \(0, 1\)"):
+        tu.tune(stats, W, max_system_pfa=1.5)
+    with pytest.raises(ValueError, match=r"statistic and dof must have shape \[n, n_nodes\]"):
+        tu.TrialStats(jnp.zeros((3, 2)), jnp.zeros((3, 3), jnp.int32), jnp.zeros(3, jnp.int32), 1)
+    with pytest.raises(ValueError, match=r"dof must lie in \[0, max_dof=1\]"):
+        tu.TrialStats(jnp.zeros((3, 2)), jnp.full((3, 2), 2, jnp.int32), jnp.zeros(3, jnp.int32), 1)
+    with pytest.raises(ValueError, match="PfaLogits: need 0 < pfa_min < pfa_max < 1"):
+        tu.PfaLogits(0.5, 0.1)
+
+
+# ------------------------------------------------------------------- the spacecraft
+
+
+def _benchmark():
+    spec = importlib.util.spec_from_file_location("bench_tuning", ROOT / "benchmarks" / "tuning.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def spacecraft():
+    """The benchmark's quick sets (one chunk of 8192 trials each): training statistics,
+    the held-out sampler. Shapes are the benchmark's, so its run below reuses the
+    compiled kernels."""
+    from scs_jax.apps.spacecraft import SpacecraftParams, scenarios
+    from scs_jax.apps.spacecraft.model import spacecraft_model
+
+    bench = _benchmark()
+    params = SpacecraftParams()
+    model = spacecraft_model(params)
+    q = bench.QUICK
+
+    def sampler(seed):
+        faults, mode = bench.fault_mix(params, q["nominal"], q["per_mode"], seed)
+        return scenarios.sampler(model, params, faults, dtype=jnp.float64), mode
+
+    s_train, m_train = sampler(10)
+    train = tu.trial_stats(model, s_train, m_train, seed=11, chunk_size=bench.CHUNK)
+    s_held, m_held = sampler(12)
+    w = np.ones(len(bench.fault_modes(params))) / 5
+    return model, train, (s_held, m_held, 13), w, bench
+
+
+def test_spacecraft_tuned_beats_best_uniform_on_heldout(spacecraft):
+    model, train, (s_held, m_held, seed), w, bench = spacecraft
+    sweep = tu.uniform_sweep(train, w)
+    tuned = tu.tune(train, w, init=sweep.best_pfa, steps=100)
+    kw = dict(weights=w, seed=seed, isolate=False, chunk_size=bench.CHUNK)
+    uniform = ChiSquare(np.full(model.n_nodes, sweep.best_pfa))
+    uni = tu.evaluate(model, s_held, m_held, test=uniform, **kw)
+    tun = tu.evaluate(model, s_held, m_held, test=tuned.test, **kw)
+    gain = tu.fom_difference(tun, uni, w)
+    assert gain[1] > 0  # paired interval above 0
+    assert tun.metrics["fom"][1] > uni.metrics["fom"][2]  # and the intervals do not overlap
+    # Held-out hard rates from the engine equal the kernels' rates on the same trials.
+    held = tu.trial_stats(model, s_held, m_held, seed=seed, chunk_size=bench.CHUNK)
+    assert float(tu.rates(tuned.theta, held, w).fom) == pytest.approx(
+        tun.metrics["fom"][0], abs=1e-12
+    )
+
+
+def test_spacecraft_bound_respected_on_heldout(spacecraft):
+    model, train, (s_held, m_held, seed), w, bench = spacecraft
+    bound = 0.01
+    res = tu.tune(train, w, init=0.004, steps=100, max_system_pfa=bound, bound_z=2.0)
+    ev = tu.evaluate(
+        model,
+        s_held,
+        m_held,
+        test=res.test,
+        weights=w,
+        seed=seed,
+        isolate=False,
+        chunk_size=bench.CHUNK,
+    )
+    assert ev.metrics["trials"]["nominal"] >= 4000
+    assert ev.metrics["pfa"][0] <= bound
+    # and it is not met by switching detection off
+    assert ev.metrics["fom"][0] > 0.85
+
+
+def test_benchmark_quick_writes_outputs(spacecraft, tmp_path):
+    bench = spacecraft[4]
+    assert bench.main(["--quick", "--out", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "tuning.json").read_text())
+    for key in (
+        "heldout_fom_uniform",
+        "heldout_fom_tuned",
+        "heldout_fom_ft",
+        "heldout_system_pfa_tuned",
+    ):
+        v = report[key]
+        assert len(v) == 3 and v[1] <= v[0] <= v[2], key
+    assert report["tuning_seconds"] > 0
+    assert report["tuned_beats_uniform"] is True and "beats" in report["verdict"]
+    assert report["bound"]["respected"] is True
+    assert {"correct_isolation_all", "correct_isolation_detected"} <= set(
+        report["methods"]["tuned"]["heldout"]
+    )
+    if importlib.util.find_spec("matplotlib"):
+        assert (tmp_path / "tuning.png").exists()
+
+
+def test_notebook_runs_quick(tmp_path, monkeypatch):
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    pytest.importorskip("ipykernel")
+    monkeypatch.setenv("SCS_QUICK", "1")
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    nb = nbformat.read(ROOT / "notebooks" / "03_tuning.ipynb", as_version=4)
+    client = nbclient.NotebookClient(
+        nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
+    )
+    client.execute()
+    assert os.listdir(tmp_path) == []  # the notebook writes nothing
