@@ -226,8 +226,8 @@ def _expected(params: SpacecraftParams, bias: float, pfa: float, gps_to_accel: b
 
 
 def _interleave(a: F.Faults, b: F.Faults) -> F.Faults:
-    """Trials a0, b0, a1, b1, …: every chunk mixes nominal and faulty trials, so the
-    number of detected trials (and the isolation kernel's shape) varies less."""
+    """Trials a0, b0, a1, b1, …: every prefix of the run (a chunk, the diagnostics'
+    first chunk) holds nominal and faulty trials in equal numbers."""
     both = F.concat(a, b)
     n = a.n_trials
     idx = np.ravel(np.column_stack([np.arange(n), n + np.arange(n)]))
