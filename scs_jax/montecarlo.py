@@ -101,7 +101,8 @@ def wilson(k: int, n: int, level: float = 0.95) -> tuple[float, float, float]:
     denom = 1 + z**2 / n
     centre = (p + z**2 / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / denom
-    return (p, max(0.0, centre - half), min(1.0, centre + half))
+    # Clamp: rounding can put a bound a hair past p when k = 0 or k = n.
+    return (p, min(p, max(0.0, centre - half)), max(p, min(1.0, centre + half)))
 
 
 def metrics(t: Tally, *, c1: float = 1.0, c2: float = 1.0, level: float = 0.95) -> dict:

@@ -45,6 +45,9 @@ def test_metrics_match_hand_computation():
     assert m["pfa"][1] == pytest.approx(ci.low, rel=1e-9)
     assert m["pfa"][2] == pytest.approx(ci.high, rel=1e-9)
     assert np.isnan(wilson(0, 0)[0])
+    for k, n in [(0, 50), (50, 50), (1, 3)]:
+        p, lo, hi = wilson(k, n)
+        assert 0.0 <= lo <= p <= hi <= 1.0
 
 
 def test_interrupted_sweep_resumes_to_the_same_records(tmp_path):
