@@ -14,11 +14,14 @@ RTOL = ATOL = 1e-9. Estimates: see `assert_equivalent`.
 A decision may legitimately differ only where a statistic lies within that tolerance of
 its threshold in some suspension; such trials would be excluded and counted (none are).
 
-The engine compiles once per model structure and consistency test (seconds each on a
-2-core machine), so each random topology carries VARIANTS random parameterizations
-(array leaves only: one compile) of BATCH trials each: 6 topologies x 6 variants x 32
-trials = 1152 chi-square cases, plus FixedThreshold, Percent, pairs and custom
-candidates. SCS_REFERENCE_TOPOLOGIES / SCS_REFERENCE_VARIANTS widen the sweep.
+The engine compiles once per model structure, consistency test and isolation method
+(seconds each for "vmap", ~10x that for "planned"), so each random topology carries
+VARIANTS parameterizations (array leaves only: one compile) of BATCH trials. Default:
+6 topologies x 4 variants x 32 trials, chi-square, isolation by "vmap" (768 cases) and
+by "planned" on one topology (128); FixedThreshold (128), Percent (64), per-node P(FA)
+as a dict with and without compaction (64), pairs and a custom candidate list (64):
+1216 engine-vs-reference comparisons. SCS_REFERENCE_TOPOLOGIES / _VARIANTS / _PLANNED
+("all", or "0,3") widen the sweep.
 """
 
 import functools
@@ -38,7 +41,10 @@ from scs_jax.model import Gain, Model, Sensor
 from scs_jax.suspensions import candidate_masks
 
 TOPOLOGIES = int(os.environ.get("SCS_REFERENCE_TOPOLOGIES", 6))
-VARIANTS = int(os.environ.get("SCS_REFERENCE_VARIANTS", 6))
+VARIANTS = int(os.environ.get("SCS_REFERENCE_VARIANTS", 4))
+# Topologies also isolated with method="planned" (~10x the compile time of "vmap"), or "all".
+_PLANNED = os.environ.get("SCS_REFERENCE_PLANNED", "4")
+PLANNED = range(TOPOLOGIES) if _PLANNED == "all" else [int(t) for t in _PLANNED.split(",")]
 BATCH = 32
 RTOL = ATOL = 1e-9
 MAX_EXCLUDED = 1  # per model and test; see `_near_threshold`
@@ -97,16 +103,24 @@ def assert_equivalent(model, case, eng, ref, test, candidates="singles") -> int:
     return excluded
 
 
-def _compare(topology, variant, test_of, candidates="singles", **kw):
+def _compare(topology, variant, test_of, candidates="singles", methods=("vmap",), **kw):
+    """Reference once; engine under each isolation method; returns the reference."""
     case, model = _case(topology, variant)
     test = test_of(case)
-    eng = engine.diagnose(
-        model, case.readings, test=test, params=case.params, candidates=candidates, **kw
-    )
     ref = reference.diagnose(
         model, case.readings, test=test, params=case.params, candidates=candidates
     )
-    assert assert_equivalent(model, case, eng, ref, test, candidates) <= MAX_EXCLUDED
+    for method in methods:
+        eng = engine.diagnose(
+            model,
+            case.readings,
+            test=test,
+            params=case.params,
+            candidates=candidates,
+            method=method,
+            **kw,
+        )
+        assert assert_equivalent(model, case, eng, ref, test, candidates) <= MAX_EXCLUDED
     return ref
 
 
@@ -116,50 +130,53 @@ def _chi_square(case):
 
 @pytest.mark.parametrize("topology", range(TOPOLOGIES))
 def test_random_models_chi_square(topology):
+    methods = ("vmap", "planned") if topology in PLANNED else ("vmap",)
     detected = []
     for variant in range(VARIANTS):
-        detected.append(_compare(topology, variant, _chi_square, compact=False).detected)
+        detected.append(_compare(topology, variant, _chi_square, methods=methods).detected)
     detected = np.concatenate(detected)
     assert detected.any() and not detected.all(), "a dull topology: tune the generator"
 
 
-@pytest.mark.parametrize("topology", range(min(TOPOLOGIES, 2)))
-def test_random_models_fixed_threshold(topology):
+def test_random_models_fixed_threshold():
     for variant in range(VARIANTS):
-        _compare(topology, variant, lambda c: FixedThreshold(c.ft), compact=False)
+        _compare(0, variant, lambda c: FixedThreshold(c.ft))
 
 
 def test_random_models_percent():
     for variant in range(2):
-        _compare(0, variant, lambda c: Percent(c.percent), compact=False)
+        _compare(3, variant, lambda c: Percent(c.percent))
 
 
-def test_per_node_pfa_dict_and_compacted_isolation():
+def test_per_node_pfa_dict_and_every_trial_isolated():
     case, model = _case(0)
     pfa = dict(zip(model.node_names[::2], case.pfa[::2], strict=True))  # others: 0.01
-    eng = engine.diagnose(model, case.readings, pfa=pfa, params=case.params)
-    ref = reference.diagnose(model, case.readings, pfa=pfa, params=case.params)
     test = ChiSquare(np.array([pfa.get(n, 0.01) for n in model.node_names]))
-    assert assert_equivalent(model, case, eng, ref, test) <= MAX_EXCLUDED
+    ref = reference.diagnose(model, case.readings, pfa=pfa, params=case.params)
+    for compact in (True, False):
+        eng = engine.diagnose(
+            model, case.readings, pfa=pfa, params=case.params, method="vmap", compact=compact
+        )
+        assert assert_equivalent(model, case, eng, ref, test) <= MAX_EXCLUDED
 
 
 def test_random_model_pairs_and_custom_candidates():
-    _, model = _case(1)
+    _compare(1, 0, _chi_square, "pairs")
+    _, model = _case(2)  # a non-tree
     rng = np.random.default_rng(0)
     objs = list(model.object_names)
-    custom = [objs[0], tuple(rng.choice(objs, 2, replace=False)), *model.group_names]
-    for candidates in ("pairs", custom):
-        _compare(1, 0, _chi_square, candidates, compact=False)
+    custom = [*rng.choice(objs, 3, replace=False), tuple(rng.choice(objs, 2, replace=False))]
+    _compare(2, 0, _chi_square, [*custom, *model.group_names])
 
 
 def test_nan_in_one_trial_changes_nothing_in_the_others():
     case, model = _case(0)
     test = ChiSquare(case.pfa)  # the shapes compiled above
-    base = engine.diagnose(model, case.readings, test=test, params=case.params, compact=False)
+    base = engine.diagnose(model, case.readings, test=test, params=case.params, method="vmap")
     readings = case.readings.copy()
     readings[0, :] = np.nan
     readings[1, np.flatnonzero(np.isfinite(readings[1]))[0]] = np.nan
-    other = engine.diagnose(model, readings, test=test, params=case.params, compact=False)
+    other = engine.diagnose(model, readings, test=test, params=case.params, method="vmap")
     rest = slice(2, None)
     for name in ("detected", "suspects", "isolated"):
         np.testing.assert_array_equal(
@@ -183,7 +200,7 @@ def test_missing_sensor_diagnoses_as_the_model_without_it():
     test = ChiSquare(case.pfa)
     keep = [i for i, n in enumerate(model.candidate_names) if n != gone.name]
     for impl in (engine, reference):
-        kw = {"compact": False} if impl is engine else {}
+        kw = {"method": "vmap"} if impl is engine else {}
         a = impl.diagnose(model, with_nan, test=test, params=case.params, **kw)
         b = impl.diagnose(without, dropped, test=test, params=case.params, **kw)
         np.testing.assert_array_equal(a.detected, b.detected)
