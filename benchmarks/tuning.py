@@ -56,7 +56,7 @@ from scs_jax.consistency import ChiSquare, FixedThreshold
 CHUNK = 8192
 FULL = {"nominal": 40960, "per_mode": 8192, "steps": 200}
 QUICK = {"nominal": 4092, "per_mode": 820, "steps": 100}  # one chunk of 8192 per set
-ISOLATE_QUICK = ("uniform", "tuned", "ft")  # quick mode isolates only the headline methods
+ISOLATE_QUICK = ("uniform", "tuned")  # what quick mode isolates (each test type compiles)
 
 
 def fault_modes(params: SpacecraftParams) -> dict:

@@ -32,10 +32,11 @@ so no NaN gradient), D = NaN never rejects (as in the engine).
 differentiable `chi2_threshold` (Eq. 2.13), P(FA) kept in [1e-12, 0.5] by projection.
 `LogThreshold` (FT): θ_i = log T_i on the range statistic.
 
-**Constraint.** `max_system_pfa`: the training surrogate's P(FA), plus `bound_z` of its
-binomial standard errors, must not exceed the bound: an augmented Lagrangian during the
-descent, then a final common shift of the tested logits (bisection) so that the hard
-training rate meets it too.
+**Constraint.** `max_system_pfa`: P(FA) plus `bound_z` binomial standard errors must
+not exceed the bound. An augmented Lagrangian during the descent (value: the hard training
+P(FA), gradient: the surrogate's), then a final common shift of the tuned logits
+(bisection) until the hard P(FA) of calibration trials the optimizer never saw meets it:
+a set's own P(FA) is optimistic once thresholds are fitted to it.
 
 Also: `coordinate_search` (exact coordinate-wise optimum of the hard training FOM,
 one node at a time, for either parametrization), `analytic_pfa` (the node-level
@@ -521,8 +522,10 @@ class TuneResult(NamedTuple):
     tested: [n_nodes] bool, nodes with dof ≥ 1 in some training trial; the others keep
         their initial values.
     history: per step (numpy arrays): step, tau, loss, fom/pfa/pmd (surrogate),
-        hard_fom/hard_pfa/hard_pmd (hard thresholds, same trials), multiplier,
-        values [steps, n_nodes]. Empty for `coordinate_search`.
+        hard_fom/hard_pfa/hard_pmd (hard thresholds, same trials, before the step),
+        multiplier (of the P(FA) bound), values [steps, n_nodes]; and
+        calibration_shift [1], the final common logit shift that met the bound (0 when
+        none was needed or asked). Empty for `coordinate_search`.
     seconds: wall time of the tuning (compilation included).
     """
 
@@ -546,23 +549,13 @@ def _tau_schedule(tau, steps: int) -> Callable[[int], float]:
     return lambda i: t0 * (t1 / t0) ** (i / max(steps - 1, 1))
 
 
-def _step(
-    theta,
-    opt_state,
-    mult,
-    p,
-    weights,
-    tau,
-    *,
-    max_dof,
-    param,
-    optimizer,
-    c1,
-    c2,
-    bound,
-    bound_z,
-    penalty,
-):
+def _step(theta, opt_state, mult, p, weights, tau, bound, *, max_dof, param, optimizer, c1, c2):
+    """One optimizer step on −FOM + ψ(g, mult): `bound` = (max P(FA), z, penalty) arrays.
+
+    Without a requested bound the caller passes max P(FA) = 1, which every rate meets: the
+    multiplier stays 0 and ψ adds nothing, and the two cases share one compilation.
+    """
+    limit, bound_z, penalty = bound
     n_nominal = jnp.sum(p.mode < 0).astype(theta.dtype)
     hard = _rates_prepared(param, theta, p, max_dof, weights, None, c1, c2)
 
@@ -570,36 +563,29 @@ def _step(
         # In FOM units (what a unit of P(FA) costs in Eq. 3.6), so the multiplier is O(1):
         # the FOM gained per unit of P(FA) allowed.
         ub = pfa + bound_z * jnp.sqrt(jnp.maximum(pfa * (1 - pfa), 0) / n_nominal)
-        return c1 / (c1 + c2) * (ub - bound)
+        return c1 / (c1 + c2) * (ub - limit)
 
     def loss_fn(th):
         r = _rates_prepared(param, th, p, max_dof, weights, tau, c1, c2)
-        loss, g = -r.fom, jnp.zeros_like(r.fom)
-        if bound is not None:
-            # The value is the hard training violation, the gradient the surrogate's: at a
-            # large τ the surrogate P(FA) is far above the hard one and would inflate the
-            # multiplier.
-            g_soft = violation(r.pfa)
-            g = jax.lax.stop_gradient(violation(hard.pfa) - g_soft) + g_soft
-            # Augmented Lagrangian of the inequality g <= 0 (Bertsekas' ψ form).
-            active = mult + penalty * g >= 0
-            psi = jnp.where(active, mult * g + penalty / 2 * g**2, -(mult**2) / (2 * penalty))
-            loss = loss + psi
-        return loss, (r, g)
+        # The value is the hard training violation, the gradient the surrogate's: at a
+        # large τ the surrogate P(FA) is far above the hard one and would inflate the
+        # multiplier.
+        g_soft = violation(r.pfa)
+        g = jax.lax.stop_gradient(violation(hard.pfa) - g_soft) + g_soft
+        # Augmented Lagrangian of the inequality g <= 0 (Bertsekas' ψ form).
+        active = mult + penalty * g >= 0
+        psi = jnp.where(active, mult * g + penalty / 2 * g**2, -(mult**2) / (2 * penalty))
+        return psi - r.fom, (r, g)
 
     (loss, (r, g)), grad = jax.value_and_grad(loss_fn, has_aux=True)(theta)
     with jax.numpy_dtype_promotion("standard"):  # optax mixes Python floats and int32 counts
         updates, opt_state = optimizer.update(grad, opt_state, theta)
     new = param.project(optax.apply_updates(theta, updates))
-    if bound is not None:
-        mult = jnp.maximum(mult + penalty * g, 0.0)
+    mult = jnp.maximum(mult + penalty * g, 0.0)
     return new, opt_state, mult, loss, r, hard
 
 
-_step_jit = jax.jit(
-    _step,
-    static_argnames=("max_dof", "param", "optimizer", "c1", "c2", "bound", "bound_z", "penalty"),
-)
+_step_jit = jax.jit(_step, static_argnames=("max_dof", "param", "optimizer", "c1", "c2"))
 
 
 def _calibrate(param, theta, p, max_dof, weights, c1, c2, bound, bound_z):
@@ -719,16 +705,10 @@ def tune(
         opt_state = optimizer.init(theta)
     mult = jnp.zeros((), dtype)
     bound = None if max_system_pfa is None else float(max_system_pfa)
-    statics = dict(
-        max_dof=stats.max_dof,
-        param=param,
-        optimizer=optimizer,
-        c1=c1,
-        c2=c2,
-        bound=bound,
-        bound_z=float(bound_z),
-        penalty=float(penalty),
+    bound_arrays = tuple(
+        jnp.asarray(v, dtype) for v in (1.0 if bound is None else bound, bound_z, penalty)
     )
+    statics = dict(max_dof=stats.max_dof, param=param, optimizer=optimizer, c1=c1, c2=c2)
     keys = ("loss", "fom", "pfa", "pmd", "hard_fom", "hard_pfa", "hard_pmd", "multiplier")
     hist: dict[str, list] = {k: [] for k in ("step", "tau", *keys, "values")}
     prepared = _prepare_jit(_columns(stats, cols), dtype)
@@ -739,7 +719,7 @@ def tune(
             prepared = _prepare_jit(_columns(stats, cols), dtype)
         tau_i = schedule(i)
         new, opt_state, mult_new, loss, r, hard = _step_jit(
-            theta, opt_state, mult, prepared, w, jnp.asarray(tau_i, dtype), **statics
+            theta, opt_state, mult, prepared, w, jnp.asarray(tau_i, dtype), bound_arrays, **statics
         )
         row = (loss, r.fom, r.pfa, r.pmd, hard.fom, hard.pfa, hard.pmd, mult)
         for k, v in zip(keys, row, strict=True):

@@ -17,7 +17,6 @@ import pytest
 import scipy.stats
 
 from scs_jax import tuning as tu
-from scs_jax.consistency import ChiSquare
 from scs_jax.stats import optimal_pfa
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,7 +56,7 @@ def test_surrogate_gradient_matches_finite_differences():
         def f(th, tau=tau):
             return tu.rates(th, stats, W, tau=tau).fom
 
-        g = np.asarray(jax.grad(f)(theta))
+        g = np.asarray(jax.jit(jax.grad(f))(theta))
         assert np.all(np.isfinite(g))
         assert g[3] == 0.0  # never tested: no gradient
         eps = 1e-5
@@ -111,6 +110,14 @@ def test_tune_keeps_untested_nodes_and_improves():
     np.testing.assert_allclose(np.asarray(res.test.pfa), res.values)
 
 
+def test_tune_in_float32():
+    s = _synthetic(special=False)
+    stats = tu.TrialStats(s.statistic.astype(jnp.float32), s.dof, s.mode, s.max_dof)
+    res = tu.tune(stats, W, steps=10)
+    assert res.theta.dtype == np.float32 and np.all(np.isfinite(res.theta))
+    assert res.history["hard_fom"][-1] >= res.history["hard_fom"][0]
+
+
 def test_tune_accepts_any_optax_transformation_and_does_not_retrace():
     stats = _synthetic(special=False)
     opt = optax.chain(optax.clip_by_global_norm(1.0), optax.sgd(5.0, momentum=0.9))
@@ -133,11 +140,27 @@ def test_tune_fresh_trials_each_step():
     assert np.all(np.isfinite(res.values)) and res.values[3] == pytest.approx(0.01)
 
 
-def test_bound_is_met_on_training():
+def _hard_pfa(stats, pfa):
+    """System P(FA) of the nominal trials, scipy thresholds (an independent oracle)."""
+    stat, dof, mode = (np.asarray(x) for x in (stats.statistic, stats.dof, stats.mode))
+    thr = scipy.stats.chi2.isf(pfa[None, :], np.maximum(dof, 1))
+    det = np.any((dof > 0) & (stat > thr), axis=1)
+    return float(det[mode < 0].mean())
+
+
+def test_bound_is_met_on_calibration_trials():
     stats = _synthetic(special=False, n_nominal=2000)
-    res = tu.tune(stats, W, steps=40, max_system_pfa=0.02)
-    assert float(tu.rates(res.theta, stats, W).pfa) <= 0.02
-    assert "multiplier" in res.history
+    # Default: every other nominal trial is kept from the optimizer and checked at the end.
+    res = tu.tune(stats, W, steps=40, max_system_pfa=0.02, bound_z=1.0)
+    _, cal = tu._split_nominal(stats)
+    q = _hard_pfa(cal, res.values)
+    assert q + math.sqrt(q * (1 - q) / 1000) <= 0.02
+    assert res.history["multiplier"].shape == (40,)
+    # An explicit calibration set.
+    other = _synthetic(seed=7, special=False, n_nominal=3000)
+    res = tu.tune(stats, W, steps=40, max_system_pfa=0.01, calibration=other)
+    assert _hard_pfa(other, res.values) <= 0.01
+    assert res.history["calibration_shift"][0] <= 0
 
 
 def test_ft_parametrization_and_tune_ft():
@@ -241,71 +264,15 @@ def _benchmark():
 
 
 @pytest.fixture(scope="module")
-def spacecraft():
-    """The benchmark's quick sets (one chunk of 8192 trials each): training statistics,
-    the held-out sampler. Shapes are the benchmark's, so its run below reuses the
-    compiled kernels."""
-    from scs_jax.apps.spacecraft import SpacecraftParams, scenarios
-    from scs_jax.apps.spacecraft.model import spacecraft_model
-
-    bench = _benchmark()
-    params = SpacecraftParams()
-    model = spacecraft_model(params)
-    q = bench.QUICK
-
-    def sampler(seed):
-        faults, mode = bench.fault_mix(params, q["nominal"], q["per_mode"], seed)
-        return scenarios.sampler(model, params, faults, dtype=jnp.float64), mode
-
-    s_train, m_train = sampler(10)
-    train = tu.trial_stats(model, s_train, m_train, seed=11, chunk_size=bench.CHUNK)
-    s_held, m_held = sampler(12)
-    w = np.ones(len(bench.fault_modes(params))) / 5
-    return model, train, (s_held, m_held, 13), w, bench
+def quick_report(tmp_path_factory):
+    """The benchmark in quick mode (one chunk of 8192 trials per set), run once."""
+    out = tmp_path_factory.mktemp("tuning")
+    assert _benchmark().main(["--quick", "--out", str(out)]) == 0
+    return json.loads((out / "tuning.json").read_text()), out
 
 
-def test_spacecraft_tuned_beats_best_uniform_on_heldout(spacecraft):
-    model, train, (s_held, m_held, seed), w, bench = spacecraft
-    sweep = tu.uniform_sweep(train, w)
-    tuned = tu.tune(train, w, init=sweep.best_pfa, steps=100)
-    kw = dict(weights=w, seed=seed, isolate=False, chunk_size=bench.CHUNK)
-    uniform = ChiSquare(np.full(model.n_nodes, sweep.best_pfa))
-    uni = tu.evaluate(model, s_held, m_held, test=uniform, **kw)
-    tun = tu.evaluate(model, s_held, m_held, test=tuned.test, **kw)
-    gain = tu.fom_difference(tun, uni, w)
-    assert gain[1] > 0  # paired interval above 0
-    assert tun.metrics["fom"][1] > uni.metrics["fom"][2]  # and the intervals do not overlap
-    # Held-out hard rates from the engine equal the kernels' rates on the same trials.
-    held = tu.trial_stats(model, s_held, m_held, seed=seed, chunk_size=bench.CHUNK)
-    assert float(tu.rates(tuned.theta, held, w).fom) == pytest.approx(
-        tun.metrics["fom"][0], abs=1e-12
-    )
-
-
-def test_spacecraft_bound_respected_on_heldout(spacecraft):
-    model, train, (s_held, m_held, seed), w, bench = spacecraft
-    bound = 0.01
-    res = tu.tune(train, w, init=0.004, steps=100, max_system_pfa=bound, bound_z=2.0)
-    ev = tu.evaluate(
-        model,
-        s_held,
-        m_held,
-        test=res.test,
-        weights=w,
-        seed=seed,
-        isolate=False,
-        chunk_size=bench.CHUNK,
-    )
-    assert ev.metrics["trials"]["nominal"] >= 4000
-    assert ev.metrics["pfa"][0] <= bound
-    # and it is not met by switching detection off
-    assert ev.metrics["fom"][0] > 0.85
-
-
-def test_benchmark_quick_writes_outputs(spacecraft, tmp_path):
-    bench = spacecraft[4]
-    assert bench.main(["--quick", "--out", str(tmp_path)]) == 0
-    report = json.loads((tmp_path / "tuning.json").read_text())
+def test_benchmark_quick_writes_outputs(quick_report):
+    report, out = quick_report
     for key in (
         "heldout_fom_uniform",
         "heldout_fom_tuned",
@@ -315,13 +282,49 @@ def test_benchmark_quick_writes_outputs(spacecraft, tmp_path):
         v = report[key]
         assert len(v) == 3 and v[1] <= v[0] <= v[2], key
     assert report["tuning_seconds"] > 0
-    assert report["tuned_beats_uniform"] is True and "beats" in report["verdict"]
-    assert report["bound"]["respected"] is True
-    assert {"correct_isolation_all", "correct_isolation_detected"} <= set(
-        report["methods"]["tuned"]["heldout"]
-    )
+    tuned = report["methods"]["tuned"]["heldout"]
+    assert {"correct_isolation_all", "correct_isolation_detected", "pmd_modes"} <= set(tuned)
+    assert set(report["methods"]) == {
+        "uniform",
+        "tuned",
+        "analytic",
+        "coordinate",
+        "ft",
+        "tuned_bounded",
+        "uniform_bounded",
+    }
     if importlib.util.find_spec("matplotlib"):
-        assert (tmp_path / "tuning.png").exists()
+        assert (out / "tuning.png").exists()
+
+
+def test_spacecraft_tuned_beats_best_uniform_on_heldout(quick_report):
+    report, _ = quick_report
+    uniform, tuned = report["heldout_fom_uniform"], report["heldout_fom_tuned"]
+    gain = report["heldout_fom_gain_tuned_vs_uniform"]
+    assert report["setup"]["heldout"]["key_seed"] != report["setup"]["training"]["key_seed"]
+    assert gain[1] > 0  # the paired interval of the gain lies above 0
+    assert tuned[1] > uniform[2]  # and the two FOM intervals do not overlap
+    assert report["tuned_beats_uniform"] is True and "beats" in report["verdict"]
+    # The engine's held-out decisions (diagnose) equal the tuning kernels' hard rates on
+    # the same trials: the ROC's zero shift is the tuned thresholds themselves.
+    roc = report["roc_heldout"]["tuned"]
+    k = roc["logit_shift"].index(0.0)
+    assert roc["pfa"][k] == pytest.approx(
+        report["methods"]["tuned"]["heldout"]["pfa"][0], abs=1e-12
+    )
+    assert roc["pmd"][k] == pytest.approx(
+        report["methods"]["tuned"]["heldout"]["pmd"][0], abs=1e-12
+    )
+
+
+def test_spacecraft_bound_respected_on_heldout(quick_report):
+    report, _ = quick_report
+    b = report["bound"]
+    assert report["setup"]["heldout"]["nominal"] >= 4000  # a moderate size
+    assert b["heldout_system_pfa_tuned_bounded"][0] <= b["max_system_pfa"]
+    assert b["respected"] is True
+    # not met by switching detection off: better than the best bounded uniform P(FA)
+    assert b["heldout_fom_tuned_bounded"][1] > b["heldout_fom_uniform_bounded"][2]
 
 
 def test_notebook_runs_quick(tmp_path, monkeypatch):
