@@ -146,6 +146,12 @@ def check(
     return _check_values(z, s2, ok, test, table, np.arange(model.n_nodes))
 
 
+def _reject(z, s2, ok, test, table, nodes) -> Array:
+    """[n] verdicts of the nodes `nodes` from their [n, width] values (no estimates)."""
+    stat, dof = jax.vmap(test.statistic)(z, s2, ok)
+    return (dof >= 1) & (stat > table[jnp.clip(dof - 1, 0, table.shape[0] - 1), nodes])
+
+
 def _check_values(z, s2, ok, test, table, nodes) -> NodeStats:
     """Node tests from [n, width] values, variances and validity of the nodes `nodes`."""
     stat, dof = jax.vmap(test.statistic)(z, s2, ok)
@@ -199,17 +205,23 @@ def _consistent_under(model, z, base: Values, nominal: Array, pl: Plan, test, ta
     fine = ~jnp.any(nominal & untouched)
     if not pl.nodes:
         return fine
-
-    def entry(i):
-        return (s_val[i], s_var[i], s_ok[i]) if i < s else (mean[i - s], var[i - s], ok[i - s])
-
-    width = max(len(model.slots[v]) for v in pl.nodes)
-    filler = (jnp.zeros_like(s_var, shape=()), jnp.ones_like(s_var, shape=()), jnp.array(False))
-    rows = [[entry(i) for i in model.slots[v]] for v in pl.nodes]
-    rows = [r + [filler] * (width - len(r)) for r in rows]
-    z, s2, valid = (jnp.stack([jnp.stack([e[j] for e in r]) for r in rows]) for j in range(3))
+    # The changed values written over the unsuspended ones, then the changed nodes'
+    # rows gathered as `check` does.
+    off = np.asarray([i - n_comp for i in pl.suspended if i >= n_comp], dtype=np.int32)
+    ids = np.asarray([s + spec.id for spec in specs], dtype=np.int32)
+    valid = base.valid.at[off].set(False) if off.size else base.valid
+    vals = Values(base.mean, base.variance, valid)
+    if ids.size:
+        vals = Values(
+            vals.mean.at[ids].set(jnp.stack([mean[spec.id] for spec in specs])),
+            vals.variance.at[ids].set(jnp.stack([var[spec.id] for spec in specs])),
+            vals.valid.at[ids].set(jnp.stack([ok[spec.id] for spec in specs])),
+        )
+    idx = _slot_table(model)[np.asarray(pl.nodes)]
+    pad = lambda a, fill: jnp.concatenate([a, jnp.full((1,), fill, a.dtype)])  # noqa: E731
+    zz, s2, vv = pad(vals.mean, 0)[idx], pad(vals.variance, 1)[idx], pad(vals.valid, False)[idx]
     nodes = np.asarray(pl.nodes, dtype=np.int32)
-    return fine & ~jnp.any(_check_values(z, s2, valid, test, table, nodes).reject)
+    return fine & ~jnp.any(_reject(zz, s2, vv, test, table, nodes))
 
 
 class _Lazy(dict):
@@ -412,8 +424,9 @@ def diagnose(
         chunk: trials per isolation call (fixed, so isolation compiles once).
         method: "planned" recomputes, per candidate, only the relations and nodes its
             suspension can change (exact; fastest to run, slower to compile); "vmap"
-            evaluates the whole model under every mask with `vmap`; "auto" plans up to
-            128 candidates.
+            evaluates the whole model under every mask with `vmap`; "auto" plans when
+            at least 4096 trials are isolated in the call and there are at most 128
+            candidates. Both give identical results.
         devices: shard trials across these devices (`scs_jax.sharding`); the batch
             and `chunk` must be divisible by their number. Results equal one device's.
 
@@ -431,8 +444,12 @@ def diagnose(
         raise ValueError(f"method must be 'auto', 'planned' or 'vmap'; got {method!r}.")
     if chunk < 1:
         raise ValueError(f"chunk must be a positive number of trials; got {chunk!r}.")
-    planned = method == "planned" or (method == "auto" and len(names) <= _PLANNED_MAX)
     which = np.flatnonzero(np.asarray(detected)) if compact else np.arange(readings.shape[0])
+    # The planned kernel runs ~20x faster but takes longer to compile: worth it for
+    # big batches, and for candidate sets small enough to unroll.
+    planned = method == "planned" or (
+        method == "auto" and len(names) <= _PLANNED_MAX and which.size >= _PLANNED_MIN_TRIALS
+    )
     consistent = np.zeros((readings.shape[0], len(names)), dtype=bool)
     if planned:
         plans = _plans(model, masks)
@@ -457,6 +474,7 @@ def diagnose(
 
 
 _PLANNED_MAX = 128  # above this many candidates (pairs), one vmapped kernel compiles faster
+_PLANNED_MIN_TRIALS = 4096  # below this many trials to isolate, compile time dominates
 
 _PLAN_CACHE: dict = {}
 
