@@ -374,7 +374,26 @@ def detect(
     """
     readings, test = _check_inputs(model, readings, pfa, test)
     p = _validate_params(model, params, readings.shape[0])
-    return _detect(model, readings, p, test, _thresholds(model, test, readings.dtype))
+    table = _thresholds(model, test, readings.dtype)
+    return _detect_padded(model, readings, p, test, table, lambda t: t)
+
+
+def _padded_size(n: int) -> int:
+    """Batch sizes are rounded up (powers of two to 4096, then multiples of 4096) so
+    that calls with nearby batch sizes share one compiled detection kernel."""
+    return max(1, 1 << (n - 1).bit_length()) if n <= 4096 else -(-n // 4096) * 4096
+
+
+def _detect_padded(model, readings, params, test, table, place) -> NodeStats:
+    n = readings.shape[0]
+    take = np.minimum(np.arange(_padded_size(n)), n - 1)
+    sub = (
+        jax.tree.map(lambda a: a[take], (readings, params))
+        if take.size != n
+        else (readings, params)
+    )
+    nodes = _detect(model, *place(sub), test, table)
+    return jax.tree.map(lambda a: a[:n], nodes) if take.size != n else nodes
 
 
 def _check_inputs(model, readings, pfa, test):
@@ -386,6 +405,8 @@ def _check_inputs(model, readings, pfa, test):
             f"readings must have shape [batch, n_sensors={model.n_sensors}] "
             f"(sensors {list(model.sensor_names)[:4]}…); got {readings.shape}."
         )
+    if readings.shape[0] == 0:
+        raise ValueError("readings hold no trial: give at least one row.")
     if test is None:
         test = ChiSquare(_pfa_vector(model, 0.01 if pfa is None else pfa))
     elif pfa is not None:
@@ -438,7 +459,7 @@ def diagnose(
     p = _validate_params(model, params, readings.shape[0])
     table = _thresholds(model, test, readings.dtype)
     place = (lambda t: t) if devices is None else (lambda t: shard_trials(t, devices))
-    nodes = _detect(model, *place((readings, p)), test, table)
+    nodes = _detect_padded(model, readings, p, test, table, place)
     detected = jnp.any(nodes.reject, axis=-1)
     if method not in ("auto", "planned", "vmap"):
         raise ValueError(f"method must be 'auto', 'planned' or 'vmap'; got {method!r}.")
