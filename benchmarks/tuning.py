@@ -18,6 +18,9 @@ second set the tuning never saw:
 - ft: Fixed Threshold per node on the range, surrogate descent + exact coordinate polish;
 - tuned_bounded / uniform_bounded: the same under "system P(FA) ≤ --bound".
 
+Also P(MD) of three faults outside the mix (accel_y, thruster 2, gps_x alone), to show
+what specialising the thresholds to the mix costs.
+
 Writes tuning.json (top level: heldout_fom_uniform, heldout_fom_tuned, heldout_fom_ft
 with 95 % intervals, heldout_system_pfa_tuned, tuning_seconds, and the rest) and
 tuning.png to DIR (default results/).
@@ -54,8 +57,9 @@ from scs_jax.apps.spacecraft.model import spacecraft_model
 from scs_jax.consistency import ChiSquare, FixedThreshold
 
 CHUNK = 8192
-FULL = {"nominal": 40960, "per_mode": 8192, "steps": 200}
-QUICK = {"nominal": 4092, "per_mode": 820, "steps": 100}  # one chunk of 8192 per set
+FULL = {"nominal": 40960, "per_mode": 8192, "steps": 200, "unmodeled": 8192}
+# One chunk of 8192 trials per set (one compilation of each kernel).
+QUICK = {"nominal": 4092, "per_mode": 820, "steps": 100, "unmodeled": 2048}
 ISOLATE_QUICK = ("uniform", "tuned")  # what quick mode isolates (each test type compiles)
 
 
@@ -71,10 +75,20 @@ def fault_modes(params: SpacecraftParams) -> dict:
     }
 
 
-def fault_mix(params, n_nominal: int, per_mode: int, seed: int):
+def unmodeled_modes(params: SpacecraftParams) -> dict:
+    """Faults outside the training mix, to see what specialising to the mix costs."""
+    a, g = params.accel_sd, params.gps_sd
+    return {
+        "accel_y +4.5σ": lambda n: sensor_bias(n, "accel_y", 4.5 * a),
+        "thruster_2 stuck off": lambda n: thruster_stuck_off(n, 2),
+        "gps_x alone +3.5σ": lambda n: sensor_bias(n, "gps_x", 3.5 * g),
+    }
+
+
+def fault_mix(params, n_nominal: int, per_mode: int, seed: int, modes: dict | None = None):
     """(Faults, mode [n]) of n_nominal nominal and per_mode trials of each mode, shuffled
     so that every chunk holds the same mix (one isolation bucket per method)."""
-    modes = fault_modes(params)
+    modes = fault_modes(params) if modes is None else modes
     mode = np.concatenate(
         [np.full(n_nominal, -1)] + [np.full(per_mode, k) for k in range(len(modes))]
     )
@@ -243,6 +257,24 @@ def run(
         tuning.rates(np.where(tuned.tested, tuned.theta + s, tuned.theta), held_stats, weights)
         for s in shifts
     ]
+    # Faults the tuning never modelled: detection only, fresh trials.
+    extra = unmodeled_modes(params)
+    n_x = sizes["unmodeled"]
+    faults_x, mode_x = fault_mix(params, n_x, n_x, seed + 2, extra)
+    sampler_x = scenarios.sampler(model, params, faults_x, dtype=jnp.float64)
+    stats_x = tuning.trial_stats(model, sampler_x, mode_x, seed=3000 + seed, chunk_size=CHUNK)
+    unmodeled = {}
+    for name in ("uniform", "tuned", "uniform_bounded", "tuned_bounded"):
+        theta = tuning.PfaLogits().init(np.clip(per_node[name], 1e-12, 0.5), model.n_nodes)
+        r_x = tuning.rates(theta, stats_x, np.ones(len(extra)))
+        unmodeled[name] = dict(zip(extra, np.asarray(r_x.pmd_modes).tolist(), strict=True))
+    log(
+        "unmodelled faults, P(MD): "
+        + "; ".join(
+            f"{n} " + ", ".join(f"{k} {v:.3f}" for k, v in unmodeled[n].items())
+            for n in ("uniform", "tuned")
+        )
+    )
     report = {
         "heldout_fom_uniform": fom_u,
         "heldout_fom_tuned": fom_t,
@@ -284,6 +316,7 @@ def run(
                 "logit_shift": shifts.tolist(),
             },
         },
+        "unmodeled_pmd": {"trials_per_mode": n_x, "key_seed": 3000 + seed, **unmodeled},
         "setup": {
             "modes": names,
             "weights": weights.tolist(),

@@ -293,6 +293,7 @@ def test_benchmark_quick_writes_outputs(quick_report):
         "tuned_bounded",
         "uniform_bounded",
     }
+    assert len(report["unmodeled_pmd"]["tuned"]) == 3
     if importlib.util.find_spec("matplotlib"):
         assert (out / "tuning.png").exists()
 
