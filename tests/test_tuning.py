@@ -70,7 +70,7 @@ def test_gradient_finite_at_extreme_pfa_and_inf():
     stats = _synthetic()
     for p in (1e-12, 0.5):
         theta = jnp.full(4, math.log(p) - math.log1p(-p))
-        g = jax.grad(lambda th: tu.rates(th, stats, W, tau=0.05).fom)(theta)
+        g = jax.jit(jax.grad(lambda th: tu.rates(th, stats, W, tau=0.05).fom))(theta)
         assert np.all(np.isfinite(np.asarray(g)))
 
 
