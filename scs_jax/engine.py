@@ -436,7 +436,7 @@ def diagnose(
         readings: [batch, n_sensors] in `model.sensor_names` order; NaN = missing.
             Their dtype (float32 or float64) sets the computation's.
         pfa: SCS's P(FA) per node: a scalar, [n_nodes], or {node name: pfa} (others
-            default to 0.01). Ignored if `test` is given.
+            default to 0.01). Give `pfa` or `test`, not both.
         test: a consistency test (`ChiSquare`, `FixedThreshold`, `Percent`).
         candidates: "singles", "pairs", or a list of names / tuples of names.
         params: per-trial component fields, {component: {field: [batch, ...]}}.
