@@ -1,7 +1,7 @@
 """`scs-jax` command line: demo, reproduce a thesis figure.
 
-    scs-jax demo [--trials N] [--pfa P] [--out DIR]
-    scs-jax reproduce STUDY [--trials N] [--seed S] [--out DIR] [--quick]
+scs-jax demo [--trials N] [--pfa P] [--out DIR]
+scs-jax reproduce STUDY [--trials N] [--seed S] [--out DIR] [--quick]
 """
 
 from __future__ import annotations
@@ -30,8 +30,9 @@ def _study(name: str):
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="scs-jax", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="scs-jax", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="the spacecraft demo (make demo)")
     d.add_argument("--trials", type=int, default=2000)

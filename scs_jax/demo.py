@@ -38,17 +38,22 @@ def demo(trials: int = 2000, pfa: float = 0.003, seed: int = 0, out: str | Path 
     t0 = time.perf_counter()
     params = SpacecraftParams()
     model = spacecraft_model(params)
-    print(f"Spacecraft GNC model (thesis Fig. 16): {model.n_nodes} nodes, {model.n_sensors} "
-          f"sensors, {len(model.component_names)} components, {len(model.candidate_names)} "
-          f"candidates; node P(FA) = {pfa}, chi-square test (SCS).")
+    print(
+        f"Spacecraft GNC model (thesis Fig. 16): {model.n_nodes} nodes, {model.n_sensors} "
+        f"sensors, {len(model.component_names)} components, {len(model.candidate_names)} "
+        f"candidates; node P(FA) = {pfa}, chi-square test (SCS)."
+    )
     rows = {}
     for i, (name, make) in enumerate(FAULT_CLASSES.items()):
         n = 2 * trials if name == "nominal" else trials
         faults = make(n)
-        rows[name] = metrics(run(model, sampler(model, params, faults), n, seed=seed + i,
-                                 chunk_size=trials, pfa=pfa))
-    head = f"{'fault class':24s} {'trials':>6s}  {'detected % [95% CI]':22s} " \
-           f"{'correct isol. % of detected':28s} {'mean suspects':>13s}"
+        rows[name] = metrics(
+            run(model, sampler(model, params, faults), n, seed=seed + i, chunk_size=trials, pfa=pfa)
+        )
+    head = (
+        f"{'fault class':24s} {'trials':>6s}  {'detected % [95% CI]':22s} "
+        f"{'correct isol. % of detected':28s} {'mean suspects':>13s}"
+    )
     print(head)
     print("-" * len(head))
     for name, m in rows.items():
@@ -57,8 +62,10 @@ def demo(trials: int = 2000, pfa: float = 0.003, seed: int = 0, out: str | Path 
             print(f"{name:24s} {n:6d}  {_pct(m['pfa']):22s} {'(false alarms)':28s} {'':>13s}")
         else:
             det = [1 - m["pmd"][0], 1 - m["pmd"][2], 1 - m["pmd"][1]]
-            print(f"{name:24s} {n:6d}  {_pct(det):22s} "
-                  f"{_pct(m['correct_isolation_detected']):28s} {m['mean_suspects']:13.2f}")
+            print(
+                f"{name:24s} {n:6d}  {_pct(det):22s} "
+                f"{_pct(m['correct_isolation_detected']):28s} {m['mean_suspects']:13.2f}"
+            )
     path = _plot(rows, Path(out))
     if path:
         print(f"plot: {path}")
@@ -83,8 +90,9 @@ def _plot(rows, out: Path) -> Path | None:
     ax.bar([i + 0.2 for i in x], iso, 0.4, label="correct isolation % (of detected)")
     ax.set_xticks(list(x), names, rotation=20, ha="right", fontsize=8)
     ax.set_ylim(0, 105)
-    ax.set_title(f"SCS on the spacecraft model; nominal P(FA) = "
-                 f"{100 * rows['nominal']['pfa'][0]:.2f} %")
+    ax.set_title(
+        f"SCS on the spacecraft model; nominal P(FA) = {100 * rows['nominal']['pfa'][0]:.2f} %"
+    )
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
     out.mkdir(parents=True, exist_ok=True)

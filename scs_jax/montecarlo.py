@@ -150,8 +150,10 @@ class Progress:
         if self.enabled:
             frac = self.done / max(self.total, 1)
             bar = "#" * int(30 * frac)
-            self.stream.write(f"\r{self.desc} [{bar:<30}] {self.done}/{self.total} "
-                              f"{time.perf_counter() - self.t0:6.1f}s")
+            self.stream.write(
+                f"\r{self.desc} [{bar:<30}] {self.done}/{self.total} "
+                f"{time.perf_counter() - self.t0:6.1f}s"
+            )
             if self.done >= self.total:
                 self.stream.write("\n")
             self.stream.flush()
@@ -181,7 +183,9 @@ def run(
         diagnose_kwargs: passed to `diagnose` (pfa=…, test=…, …).
     """
     if n_trials < 0 or chunk_size < 1:
-        raise ValueError(f"n_trials must be >= 0 and chunk_size >= 1; got {n_trials}, {chunk_size}.")
+        raise ValueError(
+            f"n_trials must be >= 0 and chunk_size >= 1; got {n_trials}, {chunk_size}."
+        )
     keys = trial_keys(seed, n_trials)
     _, masks = candidate_masks(model, candidates)
     total = Tally()
@@ -193,9 +197,10 @@ def run(
         # shape and compiles once; padded rows are not counted.
         index = np.minimum(np.arange(start, start + size), start + n - 1)
         trials = sampler(keys[index], index)
-        diag = diagnose(model, trials.readings, params=trials.params, candidates=candidates,
-                        **diagnose_kwargs)
-        diag = jax.tree.map(lambda a: a[:n], diag)
+        diag = diagnose(
+            model, trials.readings, params=trials.params, candidates=candidates, **diagnose_kwargs
+        )
+        diag = jax.tree.map(lambda a, n=n: a[:n], diag)
         total = total.merge(tally(diag, np.asarray(trials.faulty)[:n], masks))
         bar.update(n)
     return total

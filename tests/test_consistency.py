@@ -23,7 +23,8 @@ def test_chi_square_decides_by_scipy_threshold():
         assert float(stat) == pytest.approx(d, rel=1e-12)
         assert bool(reject) == (d > chi2.isf(pfa, 2))
     assert float(ChiSquare(0.01).threshold(jnp.asarray(2))) == pytest.approx(
-        chi2.isf(0.01, 2), rel=1e-9)
+        chi2.isf(0.01, 2), rel=1e-9
+    )
 
 
 def test_fixed_threshold_and_percent_are_range_tests():

@@ -167,8 +167,18 @@ def test_planned_isolation_equals_vmap_over_masks_on_the_spacecraft():
     r = np.array(sim.readings)
     r[::7, 24] = np.nan  # a missing accelerometer now and then
     # A subset of candidates keeps the unrolled kernel's compile short.
-    cands = ["thruster_5", "cmd_5", "temp_5", "thruster_3", "cmd_3", "dynamics_x",
-             "integrator_x", "accel_x", "gps_x", "gps"]
+    cands = [
+        "thruster_5",
+        "cmd_5",
+        "temp_5",
+        "thruster_3",
+        "cmd_3",
+        "dynamics_x",
+        "integrator_x",
+        "accel_x",
+        "gps_x",
+        "gps",
+    ]
     a = diagnose(model, r, pfa=0.01, method="planned", chunk=128, candidates=cands)
     b = diagnose(model, r, pfa=0.01, method="vmap", chunk=128, candidates=cands)
     assert int(np.sum(a.detected)) > 150

@@ -16,8 +16,9 @@ def _values_at(model, readings, target):
 
 
 def test_gain_variances_forward_and_reverse():
-    m = Model([Gain("g", "x", "y", k=3.0, q=0.5)],
-              [Sensor("sx", "x", 0.2), Sensor("sy", "y", 0.4)]).build()
+    m = Model(
+        [Gain("g", "x", "y", k=3.0, q=0.5)], [Sensor("sx", "x", 0.2), Sensor("sy", "y", 0.4)]
+    ).build()
     mean, var, ok = _values_at(m, [1.0, 3.1], "y")
     assert bool(ok[0]) and float(mean[0]) == pytest.approx(3.0)
     assert float(var[0]) == pytest.approx(9 * 0.04 + 0.5, rel=1e-12)
@@ -27,8 +28,10 @@ def test_gain_variances_forward_and_reverse():
 
 
 def test_adder_variances_both_reverses():
-    m = Model([Adder("a", ("x1", "x2"), "y", q=0.1)],
-              [Sensor("s1", "x1", 0.1), Sensor("s2", "x2", 0.2), Sensor("sy", "y", 0.3)]).build()
+    m = Model(
+        [Adder("a", ("x1", "x2"), "y", q=0.1)],
+        [Sensor("s1", "x1", 0.1), Sensor("s2", "x2", 0.2), Sensor("sy", "y", 0.3)],
+    ).build()
     r = [1.0, 2.0, 3.5]
     mean, var, _ = _values_at(m, r, "y")
     assert float(mean[0]) == pytest.approx(3.0) and float(var[0]) == pytest.approx(0.05 + 0.1)
@@ -40,13 +43,20 @@ def test_adder_variances_both_reverses():
 
 def test_linear_variances_and_reverse_pattern():
     A = np.array([[2.0, -1.0], [0.0, 4.0]])
-    m = Model([Linear("L", ("a", "b"), ("c", "d"), A, b=[1.0, -2.0], q=[0.3, 0.2])],
-              [Sensor("sa", "a", 0.1), Sensor("sb", "b", 0.2),
-               Sensor("sc", "c", 0.5), Sensor("sd", "d", 0.7)]).build()
+    m = Model(
+        [Linear("L", ("a", "b"), ("c", "d"), A, b=[1.0, -2.0], q=[0.3, 0.2])],
+        [
+            Sensor("sa", "a", 0.1),
+            Sensor("sb", "b", 0.2),
+            Sensor("sc", "c", 0.5),
+            Sensor("sd", "d", 0.7),
+        ],
+    ).build()
     r = [1.0, 2.0, 1.2, 6.3]
     mean, var, _ = _values_at(m, r, "c")
     assert float(mean[0]) == pytest.approx(1.0) and float(var[0]) == pytest.approx(
-        4 * 0.01 + 0.04 + 0.3, rel=1e-12)
+        4 * 0.01 + 0.04 + 0.3, rel=1e-12
+    )
     # Into a: one reverse, from row 0 (A[1, 0] = 0): a = (c − 1 + b) / 2.
     mean, var, _ = _values_at(m, r, "a")
     assert mean.shape == (1,)
@@ -59,8 +69,14 @@ def test_linear_variances_and_reverse_pattern():
 
 
 def test_function_variance_is_jacobian_sandwich_plus_callable_q():
-    f = Function("prod", ("x", "y"), ("z",), lambda x, y: x * y, q=lambda x, y: 0.01 * x**2,
-                 reverse=[Relation(("z", "y"), "x", lambda z, y: z / y)])
+    f = Function(
+        "prod",
+        ("x", "y"),
+        ("z",),
+        lambda x, y: x * y,
+        q=lambda x, y: 0.01 * x**2,
+        reverse=[Relation(("z", "y"), "x", lambda z, y: z / y)],
+    )
     m = Model([f], [Sensor("sx", "x", 0.1), Sensor("sy", "y", 0.2), Sensor("sz", "z", 0.3)]).build()
     mean, var, _ = _values_at(m, [2.0, 3.0, 6.2], "z")
     assert float(mean[0]) == pytest.approx(6.0)
@@ -77,9 +93,11 @@ def test_exact_sensor_propagates_zero_variance_through_noiseless_gain():
 
 
 def test_compiled_model_exposes_names():
-    m = Model([Gain("g1", "a", "b", 1.0), Gain("g2", "b", "c", 1.0)],
-              [Sensor("sa", "a", 1.0), Sensor("sc", "c", 1.0)],
-              [Group("both", ("g1", "g2"))]).build()
+    m = Model(
+        [Gain("g1", "a", "b", 1.0), Gain("g2", "b", "c", 1.0)],
+        [Sensor("sa", "a", 1.0), Sensor("sc", "c", 1.0)],
+        [Group("both", ("g1", "g2"))],
+    ).build()
     assert m.node_names == ("a", "b", "c")
     assert m.sensor_names == ("sa", "sc") and m.component_names == ("g1", "g2")
     assert m.candidate_names == ("g1", "g2", "sa", "sc", "both")
@@ -88,26 +106,40 @@ def test_compiled_model_exposes_names():
 @pytest.mark.parametrize(
     ("build", "match"),
     [
-        (lambda: Model([Gain("g", "a", "b", 1.0)], [Sensor("s", "zz", 1.0)]),
-         "Sensor 's' is attached to node 'zz'"),
-        (lambda: Model([Gain("g", "a", "b", 1.0)], nodes=("a", "b", "c")),
-         "Node 'c' is not connected"),
-        (lambda: Model([Gain("g", "a", "b", 1.0)], nodes=("a",)),
-         "Component 'g' names unknown node 'b'"),
-        (lambda: Model([Gain("g", "a", "b", 1.0), Gain("g", "b", "c", 1.0)]),
-         "Duplicate name 'g'"),
-        (lambda: Model([Gain("g", "a", "b", 1.0)], [Sensor("g", "a", 1.0)]),
-         "Duplicate name 'g'"),
-        (lambda: Model([Gain("g", "a", "b", 1.0)], [Sensor("s", "a", -1.0)]),
-         "Sensor 's': sigma must be a finite"),
-        (lambda: Model([Gain("g", "a", "b", 1.0)], [Sensor("s", "a", float("nan"))]),
-         "Sensor 's': sigma must be a finite"),
-        (lambda: Model([Gain("g", "a", "b", 1.0)], groups=[Group("grp", ("g", "nope"))]),
-         "Group 'grp' names unknown object 'nope'"),
-        (lambda: Model([Function("f", ("a",), ("b",), lambda a: jnp.stack([a, a]))]),
-         "Relation 'f: a -> b': its function must return one scalar"),
-        (lambda: Model([Function("f", ("a",), ("b", "c"), lambda a: (a,))]),
-         "Relation 'f: a -> c': its function failed"),
+        (
+            lambda: Model([Gain("g", "a", "b", 1.0)], [Sensor("s", "zz", 1.0)]),
+            "Sensor 's' is attached to node 'zz'",
+        ),
+        (
+            lambda: Model([Gain("g", "a", "b", 1.0)], nodes=("a", "b", "c")),
+            "Node 'c' is not connected",
+        ),
+        (
+            lambda: Model([Gain("g", "a", "b", 1.0)], nodes=("a",)),
+            "Component 'g' names unknown node 'b'",
+        ),
+        (lambda: Model([Gain("g", "a", "b", 1.0), Gain("g", "b", "c", 1.0)]), "Duplicate name 'g'"),
+        (lambda: Model([Gain("g", "a", "b", 1.0)], [Sensor("g", "a", 1.0)]), "Duplicate name 'g'"),
+        (
+            lambda: Model([Gain("g", "a", "b", 1.0)], [Sensor("s", "a", -1.0)]),
+            "Sensor 's': sigma must be a finite",
+        ),
+        (
+            lambda: Model([Gain("g", "a", "b", 1.0)], [Sensor("s", "a", float("nan"))]),
+            "Sensor 's': sigma must be a finite",
+        ),
+        (
+            lambda: Model([Gain("g", "a", "b", 1.0)], groups=[Group("grp", ("g", "nope"))]),
+            "Group 'grp' names unknown object 'nope'",
+        ),
+        (
+            lambda: Model([Function("f", ("a",), ("b",), lambda a: jnp.stack([a, a]))]),
+            "Relation 'f: a -> b': its function must return one scalar",
+        ),
+        (
+            lambda: Model([Function("f", ("a",), ("b", "c"), lambda a: (a,))]),
+            "Relation 'f: a -> c': its function failed",
+        ),
         (lambda: Model([Gain("g", "a", "a", 1.0)]), "Component 'g' uses a node twice"),
         (lambda: Model([]), "Model has no components"),
     ],
@@ -120,13 +152,17 @@ def test_malformed_models_raise_naming_the_object(build, match):
 @pytest.mark.parametrize(
     ("make", "match"),
     [
-        (lambda: Linear("L", ("a", "b"), ("c",), np.ones((2, 2))),
-         r"Linear 'L': A has shape \(2, 2\) but the component has 1 outputs and 2 inputs"),
+        (
+            lambda: Linear("L", ("a", "b"), ("c",), np.ones((2, 2))),
+            r"Linear 'L': A has shape \(2, 2\) but the component has 1 outputs and 2 inputs",
+        ),
         (lambda: Gain("g", ("a", "b"), "c", 1.0), "Gain 'g' takes one input"),
         (lambda: Adder("add", ("a",), "c"), "Adder 'add' needs at least two"),
         (lambda: Gain("g", "a", "b", 1.0, q=-1.0), "Component 'g': q must be"),
-        (lambda: Function("f", ("a",), ("b",), lambda a: a, q=(0.0, 1.0)),
-         "Function 'f': q needs one entry per output"),
+        (
+            lambda: Function("f", ("a",), ("b",), lambda a: a, q=(0.0, 1.0)),
+            "Function 'f': q needs one entry per output",
+        ),
     ],
 )
 def test_malformed_components_raise_at_construction(make, match):
@@ -142,7 +178,10 @@ def test_propagation_loop_is_rejected_naming_it():
 
 
 def test_loop_without_reverse_messages_is_fine():
-    comps = [Gain("g1", "a", "b", 2.0), Gain("g2", "a", "c", 3.0),
-             Linear("add", ("b", "c"), ("d",), np.ones((1, 2)), reverse=False)]
+    comps = [
+        Gain("g1", "a", "b", 2.0),
+        Gain("g2", "a", "c", 3.0),
+        Linear("add", ("b", "c"), ("d",), np.ones((1, 2)), reverse=False),
+    ]
     m = Model(comps, [Sensor("sa", "a", 1.0), Sensor("sd", "d", 1.0)]).build()
     assert m.n_nodes == 4

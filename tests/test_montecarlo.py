@@ -17,8 +17,9 @@ from scs_jax.montecarlo import Tally, metrics, run, sweep, wilson
 def setup():
     p = SpacecraftParams()
     model = spacecraft_model(p)
-    faults = F.concat(F.no_fault(300), F.sensor_bias(150, "accel_x", 9 * 0.00212),
-                      F.thruster_stuck_off(150, 5))
+    faults = F.concat(
+        F.no_fault(300), F.sensor_bias(150, "accel_x", 9 * 0.00212), F.thruster_stuck_off(150, 5)
+    )
     return model, sampler(model, p, faults)
 
 
@@ -32,8 +33,18 @@ def test_chunked_equals_unchunked(setup):
 
 
 def test_metrics_match_hand_computation():
-    t = Tally(nominal=1000, false_alarms=30, faulty=500, detected=490, correct=480,
-              suspects=980, extra=500, isolation_failed=5, any_detected=520, extra_correct=480)
+    t = Tally(
+        nominal=1000,
+        false_alarms=30,
+        faulty=500,
+        detected=490,
+        correct=480,
+        suspects=980,
+        extra=500,
+        isolation_failed=5,
+        any_detected=520,
+        extra_correct=480,
+    )
     m = metrics(t)
     assert m["pfa"][0] == 0.03 and m["pmd"][0] == 0.02
     assert m["fom"][0] == pytest.approx(1 - (0.03 + 0.02) / 2)

@@ -32,8 +32,9 @@ def test_node_wls_random_against_numpy():
         z, s2 = rng.normal(size=m), rng.uniform(0.1, 3, size=m)
         x, v, d = _wls_numpy(z, s2)
         fit = node_wls(jnp.asarray(z), jnp.asarray(s2), jnp.ones(m, bool))
-        np.testing.assert_allclose([fit.estimate, fit.variance, fit.statistic], [x, v, d],
-                                   rtol=1e-12)
+        np.testing.assert_allclose(
+            [fit.estimate, fit.variance, fit.statistic], [x, v, d], rtol=1e-12
+        )
 
 
 def test_invalid_values_drop_out_and_never_leak_nan():
@@ -109,5 +110,8 @@ def test_vmapped_weighted_mean_float32_matches_float64():
     # The plain weighted mean, written as the issue reported it.
     wmean = jax.jit(jax.vmap(lambda z, w: jnp.sum(w * z) / jnp.sum(w)))
     w = 1 / s2
-    np.testing.assert_allclose(wmean(jnp.asarray(z, jnp.float32), jnp.asarray(w, jnp.float32)),
-                               np.sum(w * z, 1) / np.sum(w, 1), rtol=1e-5)
+    np.testing.assert_allclose(
+        wmean(jnp.asarray(z, jnp.float32), jnp.asarray(w, jnp.float32)),
+        np.sum(w * z, 1) / np.sum(w, 1),
+        rtol=1e-5,
+    )

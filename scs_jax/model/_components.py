@@ -154,22 +154,28 @@ class Linear(AbstractComponent):
     def relations(self) -> tuple[Relation, ...]:
         rels = []
         for i, y in enumerate(self.outputs):
-            rels.append(Relation(self.inputs, y, lambda *x, i=i: jnp.stack(x) @ self.A[i] + self.b[i],
-                                 self.q[i]))
+            rels.append(
+                Relation(
+                    self.inputs, y, lambda *x, i=i: jnp.stack(x) @ self.A[i] + self.b[i], self.q[i]
+                )
+            )
         if not self.reverse:
             return tuple(rels)
         for i, y in enumerate(self.outputs):
             row = [k for k, nz in enumerate(self.pattern[i]) if nz]
             for j in row:
                 others = [k for k in row if k != j]
-                rels.append(Relation(
-                    (y, *(self.inputs[k] for k in others)),
-                    self.inputs[j],
-                    lambda yv, *xo, i=i, j=j, others=tuple(others): (
-                        yv - self.b[i] - sum(self.A[i, k] * v for k, v in zip(others, xo))
-                    ) / self.A[i, j],
-                    self.q[i] / self.A[i, j] ** 2,
-                ))
+                rels.append(
+                    Relation(
+                        (y, *(self.inputs[k] for k in others)),
+                        self.inputs[j],
+                        lambda yv, *xo, i=i, j=j, others=tuple(others): (
+                            (yv - self.b[i] - sum(self.A[i, k] * v for k, v in zip(others, xo)))  # noqa: B905
+                            / self.A[i, j]
+                        ),
+                        self.q[i] / self.A[i, j] ** 2,
+                    )
+                )
         return tuple(rels)
 
 
@@ -203,16 +209,23 @@ class Function(AbstractComponent):
         self.outputs = _nodes(outputs, "outputs", name)
         qs = tuple(q) if isinstance(q, list | tuple) else (q,) * len(self.outputs)
         if len(qs) != len(self.outputs):
-            raise ValueError(f"Function {name!r}: q needs one entry per output ({len(self.outputs)}).")
+            raise ValueError(
+                f"Function {name!r}: q needs one entry per output ({len(self.outputs)})."
+            )
         for qi in qs:
             _check_q(qi, name)
         self.fn, self.q = fn, qs
         ports = set(self.inputs) | set(self.outputs)
         for r in reverse:
-            if not isinstance(r, Relation) or r.target not in self.inputs or not set(r.sources) <= ports:
+            if (
+                not isinstance(r, Relation)
+                or r.target not in self.inputs
+                or not set(r.sources) <= ports
+            ):
                 raise ValueError(
                     f"Function {name!r}: each reverse entry must be a Relation from this "
-                    f"component's nodes {sorted(ports)} to one of its inputs {self.inputs}; got {r!r}."
+                    f"component's nodes {sorted(ports)} to one of its inputs {self.inputs}; "
+                    f"got {r!r}."
                 )
         self.reverse = tuple(reverse)
 

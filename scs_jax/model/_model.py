@@ -99,7 +99,9 @@ class CompiledModel(eqx.Module):
 
     def node_index(self, name: str) -> int:
         if name not in self.node_names:
-            raise ValueError(f"Unknown node {name!r}; the model's nodes are {list(self.node_names)}.")
+            raise ValueError(
+                f"Unknown node {name!r}; the model's nodes are {list(self.node_names)}."
+            )
         return self.node_names.index(name)
 
     def object_index(self, name: str) -> tuple[int, ...]:
@@ -263,7 +265,7 @@ class Model:
         for si, s in enumerate(sensors):
             sensors_at[node_of[s.node]].append(si)
         into = [[] for _ in node_names]
-        for k, (ci, _, r) in enumerate(rels):
+        for k, (_, _, r) in enumerate(rels):
             into[node_of[r.target]].append(k)
 
         # Message dependencies: relation k reads, at each source node, the relations of
@@ -280,8 +282,14 @@ class Model:
         order = _topological(deps, [_label(comps[ci].name, r) for ci, _, r in rels])
 
         specs = tuple(
-            RelationSpec(k, rels[k][0], rels[k][1], _label(comps[rels[k][0]].name, rels[k][2]),
-                         node_of[rels[k][2].target], sources[k])
+            RelationSpec(
+                k,
+                rels[k][0],
+                rels[k][1],
+                _label(comps[rels[k][0]].name, rels[k][2]),
+                node_of[rels[k][2].target],
+                sources[k],
+            )
             for k in order
         )
         # Value ids at a node: sensor s -> s; relation k -> n_sensors + k (declaration id).
@@ -289,9 +297,7 @@ class Model:
             tuple(sensors_at[v]) + tuple(len(sensors) + k for k in into[v])
             for v in range(len(node_names))
         )
-        param_fields = tuple(
-            tuple(f for f, leaf in _array_fields(c)) for c in comps
-        )
+        param_fields = tuple(tuple(f for f, leaf in _array_fields(c)) for c in comps)
         return CompiledModel(
             components=comps,
             sensor_sigma=jnp.asarray([s.sigma for s in sensors], dtype=float),
@@ -348,7 +354,7 @@ def _topological(deps: list[list[int]], labels: list[str]) -> list[int]:
     while k not in path:
         path.append(k)
         k = next(j for j in deps[k] if j in left)
-    cycle = path[path.index(k):][::-1]  # dependencies reversed: the order values flow
+    cycle = path[path.index(k) :][::-1]  # dependencies reversed: the order values flow
     loop = cycle + cycle[:1]
     raise ValueError(
         "Propagation loop: " + " => ".join(repr(labels[j]) for j in loop) + ". Values would "
