@@ -8,7 +8,15 @@ import pytest
 ROOT = Path(__file__).parents[1]
 
 
-@pytest.mark.parametrize("name", ["02_spacecraft.ipynb"])
+# What each notebook must print, beyond running (a quick check that it did its work).
+EXPECT = {
+    "01_single_node.ipynb": [],
+    "02_spacecraft.ipynb": ["thruster_5", "detected"],
+    "03_tuning.ipynb": [],
+}
+
+
+@pytest.mark.parametrize("name", sorted(EXPECT))
 def test_notebook_runs_quick(name, tmp_path, monkeypatch):
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
@@ -22,4 +30,4 @@ def test_notebook_runs_quick(name, tmp_path, monkeypatch):
     client.execute()
     assert os.listdir(tmp_path) == []
     text = "".join(o.get("text", "") for c in nb.cells for o in c.get("outputs", []))
-    assert "thruster_5" in text and "detected" in text
+    assert all(word in text for word in EXPECT[name])

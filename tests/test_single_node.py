@@ -4,7 +4,6 @@ expected curve, FT = SCS with two values, the benchmark's outputs, the notebook.
 import importlib.util
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -162,17 +161,3 @@ def test_benchmark_quick_writes_outputs(tmp_path, capsys):
 def test_demo_returns_table():
     text = sn.demo(quick=True)
     assert "sd-ratio" in text and "variance-ratio" in text and "retention" in text
-
-
-def test_notebook_runs_quick(tmp_path, monkeypatch):
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
-    pytest.importorskip("ipykernel")
-    monkeypatch.setenv("SCS_QUICK", "1")
-    monkeypatch.setenv("MPLBACKEND", "Agg")
-    nb = nbformat.read(ROOT / "notebooks" / "01_single_node.ipynb", as_version=4)
-    client = nbclient.NotebookClient(
-        nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
-    )
-    client.execute()
-    assert os.listdir(tmp_path) == []  # the notebook writes nothing

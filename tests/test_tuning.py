@@ -6,7 +6,6 @@ system P(FA) bound on held-out trials, the benchmark's outputs and the notebook.
 import importlib.util
 import json
 import math
-import os
 from pathlib import Path
 
 import jax
@@ -326,17 +325,3 @@ def test_spacecraft_bound_respected_on_heldout(quick_report):
     assert b["respected"] is True
     # not met by switching detection off: better than the best bounded uniform P(FA)
     assert b["heldout_fom_tuned_bounded"][1] > b["heldout_fom_uniform_bounded"][2]
-
-
-def test_notebook_runs_quick(tmp_path, monkeypatch):
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
-    pytest.importorskip("ipykernel")
-    monkeypatch.setenv("SCS_QUICK", "1")
-    monkeypatch.setenv("MPLBACKEND", "Agg")
-    nb = nbformat.read(ROOT / "notebooks" / "03_tuning.ipynb", as_version=4)
-    client = nbclient.NotebookClient(
-        nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
-    )
-    client.execute()
-    assert os.listdir(tmp_path) == []  # the notebook writes nothing
