@@ -10,28 +10,15 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
-import time
 from collections.abc import Sequence
 
-from scs_jax.apps.spacecraft.study_detection import fig21
+from scs_jax.cli import main as cli
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true", help="a small, fast run")
-    parser.add_argument("--trials", type=int, help="trials per point (default: the thesis's)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", default="results", help="output folder")
-    args = parser.parse_args(argv)
-    if args.trials is not None and args.trials < 1:
-        parser.error(f"--trials must be >= 1; got {args.trials}")
-    start = time.perf_counter()
-    _, text = fig21(args.out, trials=args.trials, seed=args.seed, quick=args.quick)
-    print(text)
-    print(f"total {time.perf_counter() - start:.1f} s")
-    return 0
+    """`scs-jax reproduce fig21` with these arguments (--quick --trials --seed --out)."""
+    return cli(["reproduce", "fig21", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ STUDIES = {
     "fig22": ("scs_jax.apps.spacecraft.study_isolation", "fig22"),
     "fig24": ("scs_jax.apps.spacecraft.study_isolation", "fig24"),
     "fig27": ("scs_jax.apps.spacecraft.study_isolation", "fig27"),
+    "noise_free": ("scs_jax.apps.spacecraft.study_detection", "noise_free"),
 }
 
 
@@ -41,11 +42,13 @@ def main(argv=None) -> int:
     d.add_argument("--out", default="results")
     r = sub.add_parser("reproduce", help="reproduce a thesis figure")
     r.add_argument("study", choices=[*STUDIES, "all"])
-    r.add_argument("--trials", type=int, default=None)
+    r.add_argument("--trials", type=int, default=None, help="trials per point")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--out", default="results")
     r.add_argument("--quick", action="store_true", help="small trial counts (CI)")
     args = parser.parse_args(argv)
+    if getattr(args, "trials", None) is not None and args.trials < 1:
+        parser.error(f"--trials must be >= 1; got {args.trials}")
 
     from .jaxconfig import configure
 

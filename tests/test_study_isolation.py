@@ -151,19 +151,23 @@ def _bench(name):
 
 
 @pytest.mark.parametrize("name", ["fig22", "fig24", "fig27"])
-def test_benchmark_wrappers_pass_their_arguments(name, monkeypatch, capsys):
+def test_benchmark_wrappers_pass_their_arguments(name, monkeypatch, capsys, tmp_path):
+    import scs_jax.apps.spacecraft.study_isolation as study
+
     mod = _bench(name)
     seen = {}
 
     def fake(out, **kwargs):
         seen.update(out=out, **kwargs)
-        return {}, "TEXT"
+        return {"ok": 1}, "TEXT"
 
-    monkeypatch.setattr(mod, name, fake)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(study, name, fake)
     assert mod.main(["--quick", "--trials", "7", "--seed", "3", "--out", "somewhere"]) == 0
-    assert seen == {"out": "somewhere", "trials": 7, "seed": 3, "quick": True}
+    assert seen == {"out": Path("somewhere"), "trials": 7, "seed": 3, "quick": True}
     assert "TEXT" in capsys.readouterr().out
     assert mod.main([]) == 0
-    assert seen["out"] == "results" and seen["trials"] is None and not seen["quick"]
+    assert seen["out"] == Path("results") and seen["trials"] is None and not seen["quick"]
+    assert (tmp_path / "results" / f"{name}.json").exists()
     with pytest.raises(SystemExit):
         mod.main(["--trials", "0"])
