@@ -114,6 +114,7 @@ class Integrator(AbstractComponent):
 
     r0, v0 are the previous step's estimates (thesis HM_Update): override them per
     trial with `diagnose(..., params={"integrator_x": {"r0": ..., "v0": ...}})`.
+    `reverse=False` drops a = … (Eq. 4.25), so no GPS value reaches the acceleration node.
     """
 
     name: str = eqx.field(static=True)
@@ -122,14 +123,15 @@ class Integrator(AbstractComponent):
     dt: Array | float
     r0: Array | float
     v0: Array | float
+    reverse: bool = eqx.field(static=True, default=True)
 
     def relations(self) -> tuple[Relation, ...]:
         (a,), (r,) = self.inputs, self.outputs
         half = self.dt**2 / 2
-        return (
-            Relation((a,), r, lambda acc: self.r0 + self.v0 * self.dt + acc * half),
-            Relation((r,), a, lambda pos: (pos - self.r0 - self.v0 * self.dt) / half),
-        )
+        fwd = Relation((a,), r, lambda acc: self.r0 + self.v0 * self.dt + acc * half)
+        if not self.reverse:
+            return (fwd,)
+        return fwd, Relation((r,), a, lambda pos: (pos - self.r0 - self.v0 * self.dt) / half)
 
 
 def spacecraft_model(
@@ -137,6 +139,7 @@ def spacecraft_model(
     *,
     temperature_sensors: bool = True,
     split_dynamics: bool = True,
+    gps_to_accel: bool = True,
 ) -> CompiledModel:
     """The built constraint model.
 
@@ -149,6 +152,8 @@ def spacecraft_model(
             order; pass NaN, or drop the columns with `reading_columns`).
         split_dynamics: False is Fig. 18's: one dynamics component per axis outputs both
             acceleration and position (no integrators).
+        gps_to_accel: False builds the integrators without their reverse relation
+            (Eq. 4.25), the §4.4.4 reading where an acceleration node holds no GPS value.
     """
     p = SpacecraftParams() if params is None else params
     d = np.asarray(force_directions(p))
@@ -197,6 +202,7 @@ def spacecraft_model(
                     dt=p.dt_vhm,
                     r0=float(p.r0[k]),
                     v0=float(p.v0[k]),
+                    reverse=gps_to_accel,
                 )
             )
     node_of = {"cmd": "c", "temp": "T"}

@@ -52,20 +52,18 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import Array
 
 from ...consistency import FixedThreshold
 from ...engine import detect, diagnose
-from ...model import AbstractComponent, CompiledModel, Group, Model, Relation, Sensor
+from ...model import CompiledModel
 from ...montecarlo import metrics, run, trial_keys
 from ...single_node import optimal_ft_threshold
 from ...stats import chi2_sf, expected_pmd, noncentrality
 from . import faults as F
-from .model import Integrator, spacecraft_model
+from .model import spacecraft_model
 from .params import AXES, LN200_ACCEL_SD, SpacecraftParams, force_directions, sensor_names
 from .scenarios import sampler
 
@@ -75,7 +73,6 @@ __all__ = [
     "THESIS_FIG22",
     "THESIS_FIG24",
     "THESIS_FIG27",
-    "ForwardIntegrator",
     "accel_node_sigmas",
     "accel_study_model",
     "fig22",
@@ -143,54 +140,13 @@ THESIS_FIG27 = {
 # ----------------------------------------------------------------------------- models
 
 
-class ForwardIntegrator(AbstractComponent):
-    """r = r0 + v0 dt + a dt² / 2 (Eq. 4.22) only: no reverse r → a (Eq. 4.25).
-
-    The integrator of the thesis's §4.4.4 reading, where an acceleration node holds
-    the accelerometers and the forward dynamics value and nothing from the GPS.
-    """
-
-    name: str = eqx.field(static=True)
-    inputs: tuple[str, ...] = eqx.field(static=True)
-    outputs: tuple[str, ...] = eqx.field(static=True)
-    dt: Array | float
-    r0: Array | float
-    v0: Array | float
-
-    def relations(self) -> tuple[Relation, ...]:
-        (a,), (r,) = self.inputs, self.outputs
-        half = self.dt**2 / 2
-        return (Relation((a,), r, lambda acc: self.r0 + self.v0 * self.dt + acc * half),)
-
-
-def _forward_only(model: CompiledModel) -> CompiledModel:
-    """`model` rebuilt with every `Integrator` replaced by a `ForwardIntegrator`."""
-    comps = [
-        ForwardIntegrator(c.name, c.inputs, c.outputs, c.dt, c.r0, c.v0)
-        if isinstance(c, Integrator)
-        else c
-        for c in model.components
-    ]
-    sigma = np.asarray(model.sensor_sigma)
-    sensors = [
-        Sensor(name, model.node_names[node], float(s))
-        for name, node, s in zip(model.sensor_names, model.sensor_node, sigma, strict=True)
-    ]
-    groups = [
-        Group(g, tuple(model.object_names[i] for i in members))
-        for g, members in zip(model.group_names, model.group_members, strict=True)
-    ]
-    return Model(comps, sensors, groups).build()
-
-
 def accel_study_model(
     params: SpacecraftParams | None = None, *, gps_to_accel: bool = True
 ) -> CompiledModel:
     """The Fig. 16 model of `params`; `gps_to_accel=False`: its integrators without the
     reverse Eq. 4.25 (see the module docstring). Same structure, same compiled kernels,
     whatever the σ's."""
-    model = spacecraft_model(params)
-    return model if gps_to_accel else _forward_only(model)
+    return spacecraft_model(params, gps_to_accel=gps_to_accel)
 
 
 def accel_node_sigmas(
