@@ -16,9 +16,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from . import lanes
 from .consistency import AbstractConsistencyTest, ChiSquare
+from .messages import cast, relation_output, select, with_fields
 from .model import CompiledModel
 from .parity import node_wls
+from .planned import cached_schedule
+from .planned import isolate as _isolate_planned
 from .sharding import shard_trials
 from .suspensions import candidate_masks
 
@@ -45,52 +49,24 @@ class NodeStats(NamedTuple):
     variance: Array  # var(x̂)
 
 
-def _select(src, s_val, s_var, s_ok, mean, var, ok):
-    """The message a node sends one relation: best sensor, else best other-component value.
-
-    A chain of elementwise comparisons (the first of equal variances wins) rather than
-    a stack and argmin: candidates are few, and this keeps the XLA graph small.
-    """
-
-    def best(cands):
-        m, v, a = cands[0]
-        for m2, v2, a2 in cands[1:]:
-            take = a2 & (~a | (v2 < v))
-            m, v, a = jnp.where(take, m2, m), jnp.where(take, v2, v), a | a2
-        return m, v, a
-
-    sensors = [(s_val[i], s_var[i], s_ok[i]) for i in src.sensors]
-    others = [(mean[j], var[j], ok[j]) for j in src.relations]
-    if not sensors and not others:
-        return jnp.zeros_like(s_var, shape=()), jnp.ones_like(s_var, shape=()), jnp.array(False)
-    if not others:
-        return best(sensors)
-    if not sensors:
-        return best(others)
-    # Sensor preference: propagation stops at a node with a usable reading.
-    ms, vs, a_s = best(sensors)
-    mr, vr, a_r = best(others)
-    return jnp.where(a_s, ms, mr), jnp.where(a_s, vs, vr), a_s | a_r
-
-
 def _messages(model, specs, s_val, s_var, s_ok, comp_off, mean, var, ok) -> None:
     """Relation messages of `specs` (schedule order) into the dicts mean/var/ok by id."""
     rels = [c.relations() for c in model.components]
+
+    def sensor(i):
+        return s_val[i], s_var[i], s_ok[i]
+
+    def message(j):
+        return mean[j], var[j], ok[j]
+
     for spec in specs:
-        rel = rels[spec.component][spec.local]
-        picked = [_select(src, s_val, s_var, s_ok, mean, var, ok) for src in spec.sources]
+        picked = [select(src, sensor, message, s_var.dtype) for src in spec.sources]
         x = jnp.stack([p[0] for p in picked])
         v = jnp.stack([p[1] for p in picked])
         avail = ~comp_off[spec.component] & jnp.all(jnp.stack([p[2] for p in picked]))
-
-        def f(x, fn=rel.fn):
-            return fn(*x)
-
-        jac = jax.jacfwd(f)(x)
-        q = rel.q(*x) if callable(rel.q) else rel.q
-        # Eq. 3.1: Σ_out = A Σ_in Aᵀ + Q with independent sources (a diagonal Σ_in).
-        mean[spec.id] = jnp.where(avail, f(x), 0.0)
-        var[spec.id] = jnp.where(avail, jnp.sum(jac**2 * v) + q, 1.0)
+        m, q = relation_output(rels[spec.component][spec.local], x, v)
+        mean[spec.id] = jnp.where(avail, m, 0.0)
+        var[spec.id] = jnp.where(avail, q, 1.0)
         ok[spec.id] = avail
 
 
@@ -160,82 +136,6 @@ def _check_values(z, s2, ok, test, table, nodes) -> NodeStats:
     return NodeStats((dof >= 1) & (stat > thr), stat, dof, thr, fit.estimate, fit.variance)
 
 
-class Plan(NamedTuple):
-    """What one candidate's suspension can change (static): everything else keeps its
-    unsuspended value bit for bit, so only these are recomputed."""
-
-    suspended: tuple[int, ...]  # object ids
-    relations: tuple[int, ...]  # positions in model.relations (schedule order)
-    nodes: tuple[int, ...]  # nodes whose value set can change
-
-
-def plan(model: CompiledModel, mask: np.ndarray) -> Plan:
-    """The relations and nodes a suspension mask can affect (build-time closure)."""
-    n_comp = len(model.component_names)
-    off = set(np.flatnonzero(mask).tolist())
-    off_sensors = {i - n_comp for i in off if i >= n_comp}
-    changed: set[int] = set()
-    order = []
-    for pos, spec in enumerate(model.relations):
-        hit = spec.component in off or any(
-            any(s in off_sensors for s in src.sensors) or any(j in changed for j in src.relations)
-            for src in spec.sources
-        )
-        if hit:
-            changed.add(spec.id)
-            order.append(pos)
-    nodes = {model.sensor_node[s] for s in off_sensors}
-    nodes |= {model.relations[p].target for p in order}
-    return Plan(tuple(sorted(off)), tuple(order), tuple(sorted(nodes)))
-
-
-def _consistent_under(model, z, base: Values, nominal: Array, pl: Plan, test, table) -> Array:
-    """Every node consistent under one suspension, recomputing only what it changes:
-    nodes it cannot change keep their unsuspended verdict (`nominal`)."""
-    n_comp, s = len(model.components), model.n_sensors
-    mask = np.zeros(model.n_objects, dtype=bool)
-    mask[list(pl.suspended)] = True
-    s_val, s_var, s_ok = _sensors(model, z, mask[n_comp:])
-    lazy = lambda arr: _Lazy(lambda k: arr[s + k])  # noqa: E731
-    mean, var, ok = lazy(base.mean), lazy(base.variance), lazy(base.valid)
-    specs = [model.relations[p] for p in pl.relations]
-    _messages(model, specs, s_val, s_var, s_ok, mask[:n_comp], mean, var, ok)
-    untouched = np.ones(model.n_nodes, dtype=bool)
-    untouched[list(pl.nodes)] = False
-    fine = ~jnp.any(nominal & untouched)
-    if not pl.nodes:
-        return fine
-    # The changed values written over the unsuspended ones, then the changed nodes'
-    # rows gathered as `check` does.
-    off = np.asarray([i - n_comp for i in pl.suspended if i >= n_comp], dtype=np.int32)
-    ids = np.asarray([s + spec.id for spec in specs], dtype=np.int32)
-    valid = base.valid.at[off].set(False) if off.size else base.valid
-    vals = Values(base.mean, base.variance, valid)
-    if ids.size:
-        vals = Values(
-            vals.mean.at[ids].set(jnp.stack([mean[spec.id] for spec in specs])),
-            vals.variance.at[ids].set(jnp.stack([var[spec.id] for spec in specs])),
-            vals.valid.at[ids].set(jnp.stack([ok[spec.id] for spec in specs])),
-        )
-    idx = _slot_table(model)[np.asarray(pl.nodes)]
-    pad = lambda a, fill: jnp.concatenate([a, jnp.full((1,), fill, a.dtype)])  # noqa: E731
-    zz, s2, vv = pad(vals.mean, 0)[idx], pad(vals.variance, 1)[idx], pad(vals.valid, False)[idx]
-    nodes = np.asarray(pl.nodes, dtype=np.int32)
-    return fine & ~jnp.any(_reject(zz, s2, vv, test, table, nodes))
-
-
-class _Lazy(dict):
-    """A dict that fetches missing entries (unchanged messages) from a function."""
-
-    def __init__(self, fetch):
-        super().__init__()
-        self.fetch = fetch
-
-    def __missing__(self, k):
-        self[k] = v = self.fetch(k)
-        return v
-
-
 class Diagnosis(eqx.Module):
     """Batched diagnosis. Arrays lead with the batch axis.
 
@@ -259,25 +159,11 @@ class Diagnosis(eqx.Module):
         return [n for n, s in zip(self.candidate_names, row, strict=True) if s]
 
 
-def _cast(tree, dtype):
-    def leaf(x):
-        if isinstance(x, float) or (hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jnp.floating)):
-            return jnp.asarray(x, dtype)
-        return x
-
-    return jax.tree.map(leaf, tree)
-
-
 def _with_params(model: CompiledModel, params: Mapping[str, Mapping[str, Array]]):
     comps = list(model.components)
     for name, fields in params.items():
         i = model.component_names.index(name)
-        keys = tuple(fields)
-        comps[i] = eqx.tree_at(
-            lambda c, keys=keys: tuple(getattr(c, k) for k in keys),
-            comps[i],
-            tuple(fields[k] for k in keys),
-        )
+        comps[i] = with_fields(comps[i], fields)
     return eqx.tree_at(lambda m: m.components, model, tuple(comps))
 
 
@@ -292,7 +178,7 @@ _thresholds = eqx.filter_jit(threshold_table)  # shared by every kernel and batc
 @eqx.filter_jit
 def _detect(model, readings, params, test, table) -> NodeStats:
     """NodeStats [batch, n_nodes] with nothing suspended."""
-    model, params = _cast(model, readings.dtype), _cast(params, readings.dtype)
+    model, params = cast(model, readings.dtype), cast(params, readings.dtype)
     none = jnp.zeros((model.n_objects,), bool)
     return jax.vmap(lambda z, p: _run(model, z, p, none, test, table))(readings, params)
 
@@ -303,7 +189,7 @@ def _isolate(model, readings, params, masks, test, table, chunk=None) -> Array:
 
     `chunk` trials at a time (lax.map) keeps the [chunk, n_masks] intermediates in cache.
     """
-    model, params = _cast(model, readings.dtype), _cast(params, readings.dtype)
+    model, params = cast(model, readings.dtype), cast(params, readings.dtype)
 
     def trial(zp):
         z, p = zp
@@ -311,24 +197,6 @@ def _isolate(model, readings, params, masks, test, table, chunk=None) -> Array:
         return ~jnp.any(reject, axis=-1)
 
     return jax.lax.map(trial, (readings, params), batch_size=chunk)
-
-
-@eqx.filter_jit
-def _isolate_planned(model, readings, params, plans, test, table) -> Array:
-    """[batch, n_candidates]: as `_isolate`, but each candidate recomputes only the
-    relations and nodes its suspension can change (`plans`, static), from the
-    unsuspended values. Exact: unchanged messages are the same computation."""
-    model, params = _cast(model, readings.dtype), _cast(params, readings.dtype)
-    none = jnp.zeros((model.n_objects,), bool)
-
-    def trial(zp):
-        z, p = zp
-        m = _with_params(model, p)
-        base = propagate(m, z, none)
-        nominal = check(m, base, test, table).reject
-        return jnp.stack([_consistent_under(m, z, base, nominal, pl, test, table) for pl in plans])
-
-    return jax.vmap(lambda z, p: trial((z, p)))(readings, params)
 
 
 def _validate_params(model: CompiledModel, params, batch: int) -> dict:
@@ -392,7 +260,10 @@ def _detect_padded(model, readings, params, test, table, place) -> NodeStats:
         if take.size != n
         else (readings, params)
     )
-    nodes = _detect(model, *place(sub), test, table)
+    if take.size >= _LANES_MIN_TRIALS:
+        nodes = NodeStats(*lanes.detect(model, *place(sub), test, table))
+    else:
+        nodes = _detect(model, *place(sub), test, table)
     return jax.tree.map(lambda a: a[:n], nodes) if take.size != n else nodes
 
 
@@ -425,7 +296,7 @@ def diagnose(
     candidates: str | Sequence[str | Sequence[str]] = "singles",
     params: Mapping[str, Mapping[str, Any]] | None = None,
     compact: bool = True,
-    chunk: int = 256,
+    chunk: int | None = None,
     method: str = "auto",
     devices: Sequence[jax.Device] | None = None,
 ) -> Diagnosis:
@@ -442,12 +313,13 @@ def diagnose(
         params: per-trial component fields, {component: {field: [batch, ...]}}.
         compact: isolate only the detected trials (gathered; identical results, since
             an undetected trial has no suspects). False isolates every trial.
-        chunk: trials per isolation call (fixed, so isolation compiles once).
-        method: "planned" recomputes, per candidate, only the relations and nodes its
-            suspension can change (exact; fastest to run, slower to compile); "vmap"
+        chunk: trials per isolation call (fixed, so isolation compiles once); default
+            256 for "vmap", 4096 for "planned".
+        method: "planned" (`scs_jax.planned`) recomputes, per candidate, only the
+            relations and nodes its suspension can change, and builds pairs of objects
+            from their singles (exact; fastest to run, slower to compile); "vmap"
             evaluates the whole model under every mask with `vmap`; "auto" plans when
-            at least 4096 trials are isolated in the call and there are at most 128
-            candidates. Both give identical results.
+            trials to isolate x candidates >= 4096 x 64. All give identical results.
         devices: shard trials across these devices (`scs_jax.sharding`); the batch
             and `chunk` must be divisible by their number. Results equal one device's.
 
@@ -463,20 +335,20 @@ def diagnose(
     detected = jnp.any(nodes.reject, axis=-1)
     if method not in ("auto", "planned", "vmap"):
         raise ValueError(f"method must be 'auto', 'planned' or 'vmap'; got {method!r}.")
-    if chunk < 1:
-        raise ValueError(f"chunk must be a positive number of trials; got {chunk!r}.")
     which = np.flatnonzero(np.asarray(detected)) if compact else np.arange(readings.shape[0])
-    # The planned kernel runs ~20x faster but takes longer to compile: worth it for
-    # big batches, and for candidate sets small enough to unroll.
+    # The planned kernel runs ~10-100x faster but takes longer to compile.
     planned = method == "planned" or (
-        method == "auto" and len(names) <= _PLANNED_MAX and which.size >= _PLANNED_MIN_TRIALS
+        method == "auto" and which.size * len(names) >= _PLANNED_MIN_WORK
     )
+    chunk = _CHUNK["planned" if planned else "vmap"] if chunk is None else chunk
+    if not isinstance(chunk, int | np.integer) or chunk < 1:
+        raise ValueError(f"chunk must be a positive number of trials; got {chunk!r}.")
     consistent = np.zeros((readings.shape[0], len(names)), dtype=bool)
     if planned:
-        plans = _plans(model, masks)
+        sched = cached_schedule(model, masks)
 
         def kernel(r, q):
-            return _isolate_planned(model, r, q, plans, test, table)
+            return _isolate_planned(model, r, q, sched, test, table)
     else:
         masks = jnp.asarray(masks)
 
@@ -494,17 +366,9 @@ def diagnose(
     return Diagnosis(detected, suspects, jnp.any(suspects, axis=-1), nodes, names, model.node_names)
 
 
-_PLANNED_MAX = 128  # above this many candidates (pairs), one vmapped kernel compiles faster
-_PLANNED_MIN_TRIALS = 4096  # below this many trials to isolate, compile time dominates
-
-_PLAN_CACHE: dict = {}
-
-
-def _plans(model: CompiledModel, masks: np.ndarray) -> tuple[Plan, ...]:
-    key = (id(model), model.relations, masks.tobytes(), masks.shape)
-    if key not in _PLAN_CACHE:
-        _PLAN_CACHE[key] = tuple(plan(model, m) for m in masks)
-    return _PLAN_CACHE[key]
+_LANES_MIN_TRIALS = 1024  # from here the lane-layout detection's runtime beats its compile
+_PLANNED_MIN_WORK = 4096 * 64  # trials x candidates below which compile time dominates
+_CHUNK = {"vmap": 256, "planned": 4096}
 
 
 def _pfa_vector(model: CompiledModel, pfa) -> np.ndarray:

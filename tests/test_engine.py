@@ -7,7 +7,10 @@ import numpy as np
 import pytest
 
 from scs_jax.consistency import ChiSquare, FixedThreshold
-from scs_jax.engine import _detect, _isolate, _isolate_planned, diagnose, plan, threshold_table
+from scs_jax import lanes
+from scs_jax.engine import _detect, _isolate, diagnose, threshold_table
+from scs_jax.planned import isolate as _isolate_planned
+from scs_jax.planned import schedule
 from scs_jax.examples import adder_gains, adder_gains_readings
 from scs_jax.model import Function, Gain, Model, Sensor
 
@@ -124,7 +127,8 @@ def test_no_recompile_for_same_shapes():
     planned = eqx.filter_jit(
         eqx.debug.assert_max_traces(_isolate_planned.__wrapped__, max_traces=1)
     )
-    plans = tuple(plan(model, m) for m in masks)
+    lane_detect = eqx.filter_jit(eqx.debug.assert_max_traces(lanes.detect.__wrapped__, max_traces=1))
+    sched = schedule(model, masks)
     for adder_out in (10.0, 0.0, 3.0):
         r = jnp.asarray(adder_gains_readings(adder_out))
         for pfa in (0.01, 0.05):
@@ -132,7 +136,8 @@ def test_no_recompile_for_same_shapes():
             table = threshold_table(model, test, r.dtype)
             detect(model, r, {}, test, table)
             isolate(model, r, {}, jnp.asarray(masks), test, table, 256)
-            planned(model, r, {}, plans, test, table)
+            planned(model, r, {}, sched, test, table)
+            lane_detect(model, r, {}, test, table)
 
 
 def test_compacted_isolation_equals_isolating_every_trial():

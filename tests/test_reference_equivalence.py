@@ -45,6 +45,9 @@ VARIANTS = int(os.environ.get("SCS_REFERENCE_VARIANTS", 4))
 # Topologies also isolated with method="planned" (~10x the compile time of "vmap"), or "all".
 _PLANNED = os.environ.get("SCS_REFERENCE_PLANNED", "4")
 PLANNED = range(TOPOLOGIES) if _PLANNED == "all" else [int(t) for t in _PLANNED.split(",")]
+# Topologies diagnosed with all pairs (the reference's pairs are slow), or "all".
+_PAIRS = os.environ.get("SCS_REFERENCE_PAIRS", "1")
+PAIRS = range(TOPOLOGIES) if _PAIRS == "all" else [int(t) for t in _PAIRS.split(",")]
 BATCH = 32
 RTOL = ATOL = 1e-9
 MAX_EXCLUDED = 1  # per model and test; see `_near_threshold`
@@ -160,13 +163,21 @@ def test_per_node_pfa_dict_and_every_trial_isolated():
         assert assert_equivalent(model, case, eng, ref, test) <= MAX_EXCLUDED
 
 
-def test_random_model_pairs_and_custom_candidates():
-    _compare(1, 0, _chi_square, "pairs")
+@pytest.mark.parametrize("topology", PAIRS)
+def test_random_model_pairs(topology):
+    # "planned" composes each pair from its two singles: exact, so equal to the reference.
+    _compare(topology, 0, _chi_square, "pairs", methods=("vmap", "planned"))
+
+
+def test_random_model_custom_candidates():
     _, model = _case(2)  # a non-tree
     rng = np.random.default_rng(0)
     objs = list(model.object_names)
-    custom = [*rng.choice(objs, 3, replace=False), tuple(rng.choice(objs, 2, replace=False))]
-    _compare(2, 0, _chi_square, [*custom, *model.group_names])
+    pair = tuple(rng.choice(objs, 2, replace=False))
+    custom = [*rng.choice(objs, 3, replace=False), pair, pair[0]]
+    # A pair with one single present is a base; with both (below) it is composed.
+    _compare(2, 0, _chi_square, [*custom, *model.group_names], methods=("vmap", "planned"))
+    _compare(2, 1, _chi_square, [pair[1], *custom], methods=("vmap", "planned"))
 
 
 def test_nan_in_one_trial_changes_nothing_in_the_others():
@@ -272,3 +283,25 @@ def test_a_new_gain_value_compiles_nothing(caplog):
     with jax.log_compiles(True), caplog.at_level(logging.DEBUG, logger="jax"):
         engine.diagnose(build(2.5), z)
     assert not [r for r in caplog.records if r.getMessage().startswith("Compiling")]
+
+
+@pytest.mark.parametrize("topology", range(TOPOLOGIES))
+def test_lane_detection_equals_per_trial_detection(topology):
+    # Large batches detect with the lane-layout kernel: the same decisions, and the same
+    # numbers up to the order of floating-point sums (a few ulp).
+    from scs_jax import lanes
+
+    case, model = _case(topology, 1)
+    tests = [ChiSquare(case.pfa)]
+    if topology == 0:
+        tests += [FixedThreshold(case.ft), Percent(case.percent)]
+    for test in tests:
+        table = engine.threshold_table(model, test, case.readings.dtype)
+        params = engine._validate_params(model, case.params, case.readings.shape[0])
+        want = engine._detect(model, case.readings, params, test, table)
+        got = lanes.detect(model, case.readings, params, test, table)
+        for name, a, b in zip(want._fields, want, got, strict=True):
+            if name in ("reject", "dof", "threshold"):
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+            else:
+                np.testing.assert_allclose(np.asarray(b), np.asarray(a), 1e-12, 1e-12, err_msg=name)

@@ -1,0 +1,227 @@
+"""Planned isolation: each candidate recomputes only what its suspension changes.
+
+Build step (Python, cached): `plan` finds the relations and nodes a suspension mask
+can change; everything else keeps its unsuspended value bit for bit. `schedule` sorts
+the candidates into *bases* (evaluated from the unsuspended values) and *composed*
+pairs of objects whose two singles are bases. A pair {a, b} is exact from its singles:
+a relation changed by a alone reads nothing b changes (else b's closure would hold it),
+so it has a's value; only relations both change (R_a ∩ R_b) are recomputed, and only
+nodes both change (N_a ∩ N_b) are tested jointly. Other nodes take a's, b's or the
+unsuspended verdict.
+
+The kernel works on trials as the last axis (`scs_jax.lanes`); per-node verdicts of
+the bases are packed into uint32 words so that a pair's verdict is a few word ops.
+"""
+
+from __future__ import annotations
+
+from collections import ChainMap
+from collections.abc import Mapping
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from .consistency import AbstractConsistencyTest
+from .lanes import Lanes
+from .messages import cast
+from .model import CompiledModel
+
+__all__ = ["Composed", "Plan", "Schedule", "isolate", "plan", "schedule"]
+
+
+class Plan(NamedTuple):
+    """What one suspension can change (static)."""
+
+    suspended: tuple[int, ...]  # object ids
+    relations: tuple[int, ...]  # positions in model.relations (schedule order)
+    nodes: tuple[int, ...]  # nodes whose value set can change
+
+
+class Composed(NamedTuple):
+    """A pair evaluated from two bases' results (static)."""
+
+    a: int  # base indices
+    b: int
+    relations: tuple[int, ...]  # positions changed by both: recomputed jointly
+    nodes: tuple[int, ...]  # nodes changed by both: tested jointly
+
+
+class Schedule(NamedTuple):
+    """Every candidate as a base or a composed pair; `rows[i]` is candidate i's row
+    in (bases, then composed)."""
+
+    bases: tuple[Plan, ...]
+    composed: tuple[Composed, ...]
+    rows: tuple[int, ...]
+
+
+def plan(model: CompiledModel, mask: np.ndarray) -> Plan:
+    """The relations and nodes a suspension mask can affect (build-time closure)."""
+    n_comp = len(model.component_names)
+    off = set(np.flatnonzero(mask).tolist())
+    off_sensors = {i - n_comp for i in off if i >= n_comp}
+    changed: set[int] = set()
+    order = []
+    for pos, spec in enumerate(model.relations):
+        hit = spec.component in off or any(
+            any(s in off_sensors for s in src.sensors) or any(j in changed for j in src.relations)
+            for src in spec.sources
+        )
+        if hit:
+            changed.add(spec.id)
+            order.append(pos)
+    nodes = {model.sensor_node[s] for s in off_sensors}
+    nodes |= {model.relations[p].target for p in order}
+    return Plan(tuple(sorted(off)), tuple(order), tuple(sorted(nodes)))
+
+
+def schedule(model: CompiledModel, masks: np.ndarray) -> Schedule:
+    """Bases and composed pairs for candidate masks [n_candidates, n_objects]."""
+    masks = np.asarray(masks, dtype=bool)
+    single = {}  # object id -> candidate index of that single
+    for i, m in enumerate(masks):
+        on = np.flatnonzero(m)
+        if on.size == 1:
+            single.setdefault(int(on[0]), i)
+    base_of: dict[int, int] = {}
+    bases: list[Plan] = []
+    pairs: list[tuple[int, int, int]] = []  # (candidate, object a, object b)
+    for i, m in enumerate(masks):
+        on = np.flatnonzero(m)
+        if on.size == 2 and all(int(o) in single for o in on):
+            pairs.append((i, int(on[0]), int(on[1])))
+        else:
+            base_of[i] = len(bases)
+            bases.append(plan(model, m))
+    rows = [0] * len(masks)
+    for i, b in base_of.items():
+        rows[i] = b
+    composed = []
+    for k, (i, oa, ob) in enumerate(pairs):
+        a, b = base_of[single[oa]], base_of[single[ob]]
+        pa, pb = bases[a], bases[b]
+        joint = tuple(sorted(set(pa.relations) & set(pb.relations)))
+        nodes = tuple(sorted(set(pa.nodes) & set(pb.nodes)))
+        composed.append(Composed(a, b, joint, nodes))
+        rows[i] = len(bases) + k
+    return Schedule(tuple(bases), tuple(composed), tuple(rows))
+
+
+_SCHEDULES: dict = {}
+_SCHEDULES_MAX = 64
+
+
+def cached_schedule(model: CompiledModel, masks: np.ndarray) -> Schedule:
+    """`schedule`, cached per model structure and candidate set (bounded)."""
+    key = (model.relations, model.slots, model.sensor_node, masks.tobytes(), masks.shape)
+    if key not in _SCHEDULES:
+        if len(_SCHEDULES) >= _SCHEDULES_MAX:
+            _SCHEDULES.pop(next(iter(_SCHEDULES)))
+        _SCHEDULES[key] = schedule(model, masks)
+    return _SCHEDULES[key]
+
+
+def _pack(model: CompiledModel, rejects: Mapping[int, Array], base: list[Array] | None, batch):
+    """uint32 words [W, B]: bit v of a node's verdict; nodes absent from `rejects` are
+    taken from `base` (packed words) or are 0."""
+    n_words = -(-model.n_nodes // 32)
+    words = []
+    for w in range(n_words):
+        keep = np.uint32(0)
+        acc = jnp.zeros((batch,), jnp.uint32)
+        for v in range(32 * w, min(32 * w + 32, model.n_nodes)):
+            if v in rejects:
+                acc = acc | (rejects[v].astype(jnp.uint32) << np.uint32(v % 32))
+            else:
+                keep |= np.uint32(1 << (v % 32))
+        if base is not None:
+            acc = acc | (base[w] & keep)
+        words.append(acc)
+    return jnp.stack(words)
+
+
+def _node_mask(model: CompiledModel, nodes) -> np.ndarray:
+    """Packed uint32 [W] with the bits of `nodes` set."""
+    out = np.zeros(-(-model.n_nodes // 32), np.uint32)
+    for v in nodes:
+        out[v // 32] |= np.uint32(1 << (v % 32))
+    return out
+
+
+@eqx.filter_jit
+def isolate(
+    model: CompiledModel,
+    readings: Array,
+    params: Mapping[str, Mapping[str, Array]],
+    sched: Schedule,
+    test: AbstractConsistencyTest,
+    table: Array,
+) -> Array:
+    """[batch, n_candidates] bool: every node consistent under that candidate.
+
+    readings: [batch, n_sensors]; params: {component: {field: [batch, ...]}};
+    table: [max_dof, n_nodes] thresholds (`engine.threshold_table`).
+    """
+    model, params = cast(model, readings.dtype), cast(params, readings.dtype)
+    lanes = Lanes(model, params, readings, test, table)
+    batch = readings.shape[0]
+    # Relations first (each candidate's changes, in schedule order), then every node
+    # test at once, then verdicts.
+    base: dict = {}
+    lanes.relations(range(len(model.relations)), (), base)
+    requests = [(v, (), base) for v in range(model.n_nodes)]
+    stores = []
+    for pl in sched.bases:
+        store = ChainMap({}, base)
+        lanes.relations(pl.relations, pl.suspended, store)
+        stores.append(store.maps[0])
+        requests += [(v, pl.suspended, store) for v in pl.nodes]
+    joint = []
+    for k, c in enumerate(sched.composed):
+        if c.nodes:
+            off = tuple(sorted(set(sched.bases[c.a].suspended) | set(sched.bases[c.b].suspended)))
+            store = ChainMap({}, stores[c.a], stores[c.b], base)
+            lanes.relations(c.relations, off, store)
+            joint.append((k, len(requests), len(c.nodes)))
+            requests += [(v, off, store) for v in c.nodes]
+    rej = iter([lanes.reject(*r) for r in requests])
+    # A barrier materializes the unsuspended verdicts once: XLA would otherwise fuse
+    # (and so repeat) their computation into every candidate's verdict.
+    nom = jax.lax.optimization_barrier(
+        _pack(model, {v: next(rej) for v in range(model.n_nodes)}, None, batch)
+    )
+    packed, bad = [], []
+    for pl in sched.bases:
+        mine = {v: next(rej) for v in pl.nodes}
+        keep = ~_node_mask(model, pl.nodes)[:, None]
+        b = jnp.any((nom & keep) != 0, axis=0)
+        for r in mine.values():
+            b = b | r
+        bad.append(b)
+        if sched.composed:
+            packed.append(_pack(model, mine, nom, batch))
+    bad = jnp.stack(bad)
+    if sched.composed:
+        ia = np.array([c.a for c in sched.composed])
+        ib = np.array([c.b for c in sched.composed])
+        na = np.stack([_node_mask(model, p.nodes) for p in sched.bases])[:, :, None]
+        ma, mb = na[ia] & ~na[ib], na[ib] & ~na[ia]
+        mn = ~(na[ia] | na[ib])
+        words = jnp.stack(packed)
+        either = (words[ia] & ma) | (words[ib] & mb) | (nom[None] & mn)
+        pair_bad = jnp.any(either != 0, axis=1)
+        if joint:
+            rows = np.array([k for k, _, _ in joint])
+            joint_bad = []
+            for _, _, n in joint:
+                r = next(rej)
+                for _ in range(n - 1):
+                    r = r | next(rej)
+                joint_bad.append(r)
+            pair_bad = pair_bad.at[rows].set(pair_bad[rows] | jnp.stack(joint_bad))
+        bad = jnp.concatenate([bad, pair_bad])
+    return ~bad[np.asarray(sched.rows)].T
