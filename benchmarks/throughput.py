@@ -1,21 +1,25 @@
 """Throughput of the vectorized engine against the per-trial reference (issue 6).
 
 One diagnosis = detection plus every single suspension and group on the spacecraft
-model. Faulty trials (x-accelerometer bias, thruster 5 stuck off, GPS group bias, a
-command read-back bias, all detected) so every trial is isolated. Compile time is
-reported apart from run time; run time is the best of `--repeat` calls. The reference
-runs on the first `--ref-trials` trials of the same inputs, in the same process.
+model (46 candidates), or plus every pair of objects as well (1036). The trials are
+faulty (x-accelerometer bias, thruster 5 stuck off, GPS group bias, a command read-back
+bias) and all detected, so every trial is isolated. Compile time (first call minus the
+best later call; the persistent compilation cache is off) is reported apart from run
+time (the best of `--repeat` calls). The reference runs on the first `--ref-trials`
+trials of the same inputs, in the same process.
 
     .venv/bin/python benchmarks/throughput.py [--quick] [--out results/throughput.json]
 
 Prints JSON; the top level holds the headline configuration (float32, batch 10⁴ faulty
-trials, singles + groups).
+trials, singles + groups). `changes` holds each speed change measured before and
+after in this same run.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import resource
 import sys
@@ -45,11 +49,12 @@ def _faulty_readings(n: int, dtype):
 
 
 def _time(fn, repeat: int) -> tuple[float, float]:
+    """(compile_s, run_s): first call minus the best of `repeat` later calls, and that best."""
     t0 = time.perf_counter()
     jax.block_until_ready(fn())
     first = time.perf_counter() - t0
     runs = []
-    for _ in range(repeat):
+    for _ in range(max(repeat, 1)):
         t0 = time.perf_counter()
         jax.block_until_ready(fn())
         runs.append(time.perf_counter() - t0)
@@ -61,6 +66,32 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def _machine() -> dict:
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor(),
+        "cpu_count": os.cpu_count(),
+        "device": str(jax.devices()[0]),
+        "device_kind": jax.devices()[0].device_kind,
+        "jax": jax.__version__,
+    }
+
+
+def _change(name, before_label, before, after_label, after, n):
+    """One before/after pair measured in this run: rates in diagnoses (or trials) per s."""
+    return {
+        "change": name,
+        "before": before_label,
+        "after": after_label,
+        "trials": n,
+        "before_per_s": n / before[1],
+        "after_per_s": n / after[1],
+        "ratio": before[1] / after[1],
+        "before_compile_s": before[0],
+        "after_compile_s": after[0],
+    }
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes for CI")
@@ -69,17 +100,21 @@ def main(argv=None) -> dict:
     ap.add_argument("--out", default=None, help="write the JSON here too")
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
-    from scs_jax import diagnose, reference
+    jax.config.update("jax_enable_compilation_cache", False)  # honest compile times
+    from scs_jax import diagnose, engine, lanes, planned, reference
     from scs_jax.apps.spacecraft.model import spacecraft_model
-    from scs_jax.jaxconfig import configure
+    from scs_jax.consistency import ChiSquare
+    from scs_jax.suspensions import candidate_masks
 
-    configure()
+    def log(rec):
+        print(json.dumps(rec), file=sys.stderr, flush=True)
+        return rec
+
     head = 1000 if args.quick else 10_000
     batches = [1, 100, 1000] if args.quick else [1, 100, 1000, 10_000, 100_000]
     ref_trials = args.ref_trials or (5 if args.quick else 20)
     pfa = 0.003
-    results = {"runs": []}
-    model = None
+    runs = []
     for dtype in (jnp.float32, jnp.float64):
         p, readings = _faulty_readings(max(batches), dtype)
         model = spacecraft_model(p)
@@ -87,24 +122,28 @@ def main(argv=None) -> dict:
             r = jnp.asarray(readings[:batch])
             for method in ("planned", "vmap"):
                 if method == "vmap" and batch > 10_000:
-                    continue  # minutes; the scaling is clear by then
+                    continue  # ~20 s a call; the scaling is clear by then
                 compile_s, run_s = _time(
                     lambda r=r, m=method, mod=model: diagnose(mod, r, pfa=pfa, method=m).suspects,
                     args.repeat if batch <= 10_000 else 1,
                 )
-                results["runs"].append(
-                    {
-                        "dtype": jnp.dtype(dtype).name,
-                        "batch": batch,
-                        "method": method,
-                        "compile_s": compile_s,
-                        "run_s": run_s,
-                        "diagnoses_per_s": batch / run_s,
-                    }
+                runs.append(
+                    log(
+                        {
+                            "dtype": jnp.dtype(dtype).name,
+                            "batch": batch,
+                            "method": method,
+                            "compile_s": compile_s,
+                            "run_s": run_s,
+                            "diagnoses_per_s": batch / run_s,
+                        }
+                    )
                 )
-                print(json.dumps(results["runs"][-1]), file=sys.stderr)
-    # Headline: float32, `head` faulty trials, singles + groups.
-    _, readings = _faulty_readings(head, jnp.float32)
+
+    # Headline: float32, `head` faulty trials, singles + groups, diagnose() as a user
+    # calls it (method "auto" picks the planned kernel at this size).
+    p, readings = _faulty_readings(head, jnp.float32)
+    model = spacecraft_model(p)
     r32 = jnp.asarray(readings)
     compile_s, run_s = _time(lambda: diagnose(model, r32, pfa=pfa).suspects, args.repeat)
     jax_rate = head / run_s
@@ -112,39 +151,100 @@ def main(argv=None) -> dict:
     t0 = time.perf_counter()
     ref = reference.diagnose(model, np.asarray(readings[:ref_trials], dtype=float), pfa=pfa)
     ref_rate = ref_trials / (time.perf_counter() - t0)
-    agree = bool(np.array_equal(np.asarray(d.suspects[:ref_trials]), ref.suspects))
-    pair_n = 200 if args.quick else 2000
-    rp = jnp.asarray(readings[:pair_n])
+    d64 = diagnose(model, jnp.asarray(readings[:ref_trials], dtype=jnp.float64), pfa=pfa)
+    agree = bool(np.array_equal(np.asarray(d64.suspects), ref.suspects))
+    agree32 = float(np.mean(np.asarray(d.suspects[:ref_trials]) == ref.suspects))
+
+    # Pairs (simultaneous faults): singles + every pair of objects.
+    pairs = diagnose(model, r32[:1], pfa=pfa, candidates="pairs").candidate_names
     pair_compile, pair_run = _time(
-        lambda: diagnose(model, rp, pfa=pfa, candidates="pairs").suspects, 1
+        lambda: diagnose(model, r32, pfa=pfa, candidates="pairs", method="planned").suspects,
+        args.repeat,
     )
-    n_pairs = len(diagnose(model, rp[:1], pfa=pfa, candidates="pairs").candidate_names)
+
+    # Each speed change, before and after, in this run, on the same trials.
+    changes = []
+    test = ChiSquare(engine._pfa_vector(model, pfa))
+    table = engine.threshold_table(model, test, jnp.float32)
+    n_block = 1024 if args.quick else 4096
+    block = r32[:n_block]
+    changes.append(
+        _change(
+            "detection layout",
+            "per-trial vmap",
+            _time(lambda: engine._detect(model, block, {}, test, table).reject, args.repeat),
+            "lanes (trials on the last axis)",
+            _time(lambda: lanes.detect(model, block, {}, test, table)[0], args.repeat),
+            n_block,
+        )
+    )
+    names, masks = candidate_masks(model, "singles")
+    sched = planned.schedule(model, masks)
+    jm = jnp.asarray(masks)
+    # The vmap kernel runs 256 trials (seconds); rates are per trial, so they compare.
+    vm = _time(lambda: engine._isolate(model, block[:256], {}, jm, test, table, 256), 1)
+    pl = _time(lambda: planned.isolate(model, block, {}, sched, test, table), args.repeat)
+    changes.append(
+        {
+            **_change("recompute only what changes", "vmap", vm, "planned", pl, n_block),
+            "before_per_s": 256 / vm[1],
+            "ratio": (n_block / pl[1]) / (256 / vm[1]),
+        }
+    )
+    changes.append(
+        _change(
+            "optimization barrier on the unsuspended verdicts",
+            "planned, no barrier",
+            _time(
+                lambda: planned.isolate(model, block, {}, sched, test, table, barrier=False),
+                args.repeat,
+            ),
+            "planned, barrier",
+            _time(lambda: planned.isolate(model, block, {}, sched, test, table), args.repeat),
+            n_block,
+        )
+    )
+    _, pmasks = candidate_masks(model, "pairs")
+    psched = planned.schedule(model, pmasks)
+    pj = jnp.asarray(pmasks)
+    vm = _time(lambda: engine._isolate(model, block[:256], {}, pj, test, table, 256), 1)
+    pl = _time(lambda: planned.isolate(model, block, {}, psched, test, table), args.repeat)
+    changes.append(
+        {
+            **_change("pairs composed from singles", "vmap", vm, "planned", pl, n_block),
+            "before_per_s": 256 / vm[1],
+            "ratio": (n_block / pl[1]) / (256 / vm[1]),
+            "composed_pairs": len(psched.composed),
+            "pairs_needing_joint_work": sum(bool(c.nodes) for c in psched.composed),
+        }
+    )
+    for c in changes:
+        log(c)
+
     out = {
-        "machine": {
-            "platform": platform.platform(),
-            "processor": platform.processor(),
-            "cpus": jax.local_device_count(),
-            "device": str(jax.devices()[0]),
-            "jax": jax.__version__,
-        },
+        "machine": _machine(),
+        "command": "benchmarks/throughput.py" + (" --quick" if args.quick else ""),
         "headline": {
             "dtype": "float32",
             "batch": head,
             "candidates": "singles+groups",
             "n_candidates": len(d.candidate_names),
             "detected": float(np.mean(d.detected)),
+            "method": "auto (planned)",
         },
         "jax_diagnoses_per_s": jax_rate,
         "reference_diagnoses_per_s": ref_rate,
         "speedup": jax_rate / ref_rate,
         "reference_trials": ref_trials,
-        "reference_agrees": agree,
-        "pairs_diagnoses_per_s": pair_n / pair_run,
-        "pairs_candidates": n_pairs,
+        "reference_agrees_float64": agree,
+        "float32_agreement_with_reference": agree32,
+        "pairs_diagnoses_per_s": head / pair_run,
+        "pairs_candidates": len(pairs),
         "pairs_compile_s": pair_compile,
         "compile_s": compile_s,
         "peak_rss_mb": _peak_rss_mb(),
-        **results,
+        "changes": changes,
+        "runs": runs,
     }
     text = json.dumps(out, indent=1)
     print(text)

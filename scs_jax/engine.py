@@ -1,8 +1,10 @@
 """Propagation, checking and diagnosis: pure functions of a compiled model.
 
 `propagate` and `check` handle one trial under one suspension mask (DESIGN.md,
-"Semantics"); `diagnose` runs detection and every candidate suspension for a batch of
-trials in one jitted call, vmapped over masks and trials.
+"Semantics"). `diagnose` detects (one jitted call over the batch), then isolates the
+detected trials in fixed blocks, either vmapped over masks and trials here ("vmap"), or
+with `scs_jax.planned`, which recomputes only what each suspension changes. Large
+batches detect with the lane-layout kernel of `scs_jax.lanes` (same decisions).
 """
 
 from __future__ import annotations
@@ -319,7 +321,8 @@ def diagnose(
             relations and nodes its suspension can change, and builds pairs of objects
             from their singles (exact; fastest to run, slower to compile); "vmap"
             evaluates the whole model under every mask with `vmap`; "auto" plans when
-            trials to isolate x candidates >= 4096 x 64. All give identical results.
+            at least 4096 trials are isolated in the call. Both give the same
+            diagnoses (tested against each other and `scs_jax.reference`).
         devices: shard trials across these devices (`scs_jax.sharding`); the batch
             and `chunk` must be divisible by their number. Results equal one device's.
 
@@ -336,10 +339,8 @@ def diagnose(
     if method not in ("auto", "planned", "vmap"):
         raise ValueError(f"method must be 'auto', 'planned' or 'vmap'; got {method!r}.")
     which = np.flatnonzero(np.asarray(detected)) if compact else np.arange(readings.shape[0])
-    # The planned kernel runs ~10-100x faster but takes longer to compile.
-    planned = method == "planned" or (
-        method == "auto" and which.size * len(names) >= _PLANNED_MIN_WORK
-    )
+    # The planned kernel runs 100x faster or more, but takes longer to compile.
+    planned = method == "planned" or (method == "auto" and which.size >= _PLANNED_MIN_TRIALS)
     chunk = _CHUNK["planned" if planned else "vmap"] if chunk is None else chunk
     if not isinstance(chunk, int | np.integer) or chunk < 1:
         raise ValueError(f"chunk must be a positive number of trials; got {chunk!r}.")
@@ -367,7 +368,7 @@ def diagnose(
 
 
 _LANES_MIN_TRIALS = 1024  # from here the lane-layout detection's runtime beats its compile
-_PLANNED_MIN_WORK = 4096 * 64  # trials x candidates below which compile time dominates
+_PLANNED_MIN_TRIALS = 4096  # trials to isolate in one call: below, compile time dominates
 _CHUNK = {"vmap": 256, "planned": 4096}
 
 

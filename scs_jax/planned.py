@@ -160,11 +160,13 @@ def isolate(
     sched: Schedule,
     test: AbstractConsistencyTest,
     table: Array,
+    barrier: bool = True,
 ) -> Array:
     """[batch, n_candidates] bool: every node consistent under that candidate.
 
     readings: [batch, n_sensors]; params: {component: {field: [batch, ...]}};
-    table: [max_dof, n_nodes] thresholds (`engine.threshold_table`).
+    table: [max_dof, n_nodes] thresholds (`engine.threshold_table`). `barrier=False`
+    only exists to measure what the barrier below saves (benchmarks/throughput.py).
     """
     model, params = cast(model, readings.dtype), cast(params, readings.dtype)
     lanes = Lanes(model, params, readings, test, table)
@@ -191,9 +193,8 @@ def isolate(
     rej = iter([lanes.reject(*r) for r in requests])
     # A barrier materializes the unsuspended verdicts once: XLA would otherwise fuse
     # (and so repeat) their computation into every candidate's verdict.
-    nom = jax.lax.optimization_barrier(
-        _pack(model, {v: next(rej) for v in range(model.n_nodes)}, None, batch)
-    )
+    nom = _pack(model, {v: next(rej) for v in range(model.n_nodes)}, None, batch)
+    nom = jax.lax.optimization_barrier(nom) if barrier else nom
     packed, bad = [], []
     for pl in sched.bases:
         mine = {v: next(rej) for v in pl.nodes}

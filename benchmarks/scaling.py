@@ -1,0 +1,317 @@
+"""How the cost of a diagnosis grows with model size and candidate count (issue 6).
+
+Synthetic models of 10 to 1,000 objects (components + sensors):
+
+- chain: gains x0 → x1 → … in series, a sensor at every node;
+- tree: a binary tree of 2-input adders, a sensor at every node;
+- spacecraft ×k: k independent copies of the thesis's Fig. 16 model.
+
+Each trial carries one large sensor bias (chain, tree) or the throughput benchmark's
+faults in copy 0 (spacecraft), so every trial is detected and isolated. For each model:
+detection, isolation by "vmap" (every mask over the whole model) and by "planned"
+(only what each suspension changes) — µs per diagnosis after compile, and compile time.
+A second axis varies the number of candidates on the spacecraft (singles + a growing
+share of the pairs). One JSONL line per finished point (`--out DIR`): an interrupted
+run resumes where it stopped.
+
+    .venv/bin/python benchmarks/scaling.py [--quick] [--out results/scaling]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+SIZES = (10, 30, 100, 300, 1000)  # target object counts
+
+
+def chain(n_objects: int):
+    from scs_jax.model import Gain, Model, Sensor
+
+    n = max((n_objects - 1) // 2, 1)
+    comps = [Gain(f"g{i}", f"x{i - 1}", f"x{i}", 1.0 + 0.01 * i) for i in range(1, n + 1)]
+    sensors = [Sensor(f"s{i}", f"x{i}", 0.1) for i in range(n + 1)]
+    return Model(comps, sensors).build()
+
+
+def tree(n_objects: int):
+    from scs_jax.model import Adder, Model, Sensor
+
+    n_adders = max((n_objects - 1) // 3, 1)
+    level, comps, k = [f"leaf{i}" for i in range(n_adders + 1)], [], 0
+    nodes = list(level)
+    while len(level) > 1:
+        nxt = []
+        for i in range(0, len(level) - 1, 2):
+            out = f"n{k}"
+            comps.append(Adder(f"add{k}", (level[i], level[i + 1]), out))
+            nxt.append(out)
+            nodes.append(out)
+            k += 1
+        if len(level) % 2:
+            nxt.append(level[-1])
+        level = nxt
+    sensors = [Sensor(f"s_{v}", v, 0.1) for v in nodes]
+    return Model(comps, sensors).build()
+
+
+def replicated_spacecraft(k: int):
+    """k copies of the spacecraft model, every name prefixed `c{j}.`."""
+    from scs_jax.apps.spacecraft.model import spacecraft_model
+    from scs_jax.model import Group, Model, Sensor
+
+    one = spacecraft_model()
+    comps, sensors, groups = [], [], []
+    for j in range(k):
+        pre = f"c{j}."
+
+        def ren(names, pre=pre):
+            return tuple(pre + n for n in names)
+
+        for c in one.components:
+            comps.append(
+                dataclasses.replace(
+                    c, name=pre + c.name, inputs=ren(c.inputs), outputs=ren(c.outputs)
+                )
+            )
+        for s, node, sig in zip(
+            one.sensor_names, one.sensor_node, np.asarray(one.sensor_sigma), strict=True
+        ):
+            sensors.append(Sensor(pre + s, pre + one.node_names[node], float(sig)))
+        for g, members in zip(one.group_names, one.group_members, strict=True):
+            groups.append(Group(pre + g, ren(one.object_names[m] for m in members)))
+    return Model(comps, sensors, groups).build()
+
+
+def _truth_readings(model, batch: int, seed: int) -> np.ndarray:
+    """Readings of a chain or tree: consistent truth + N(0, σ²) + one 20σ sensor bias."""
+    rng = np.random.default_rng(seed)
+    n_s = model.n_sensors
+    sigma = np.asarray(model.sensor_sigma)
+    # Truth: random values at the chain's start or the tree's leaves, propagated forward.
+    names = model.sensor_names
+    roots = [i for i, s in enumerate(names) if s == "s0" or s.startswith("s_leaf")]
+    truth = np.full((batch, n_s), np.nan)
+    truth[:, roots] = rng.normal(1.0, 0.5, (batch, len(roots)))
+    vals = _propagate_truth(model, truth)
+    r = vals + rng.normal(0, 1, (batch, n_s)) * sigma
+    which = rng.integers(0, n_s, batch)
+    r[np.arange(batch), which] += 20 * sigma[which]
+    return r
+
+
+def _propagate_truth(model, truth: np.ndarray) -> np.ndarray:
+    """Fill every sensor's true value by evaluating forward relations in schedule order."""
+    out = truth.copy()
+    node_val = {}
+    for i, node in enumerate(model.sensor_node):
+        if np.all(np.isfinite(out[:, i])):
+            node_val[node] = out[:, i]
+    rels = [c.relations() for c in model.components]
+    for spec in model.relations:
+        rel = rels[spec.component][spec.local]
+        if spec.target in node_val or not all(s.node in node_val for s in spec.sources):
+            continue
+        x = [node_val[s.node] for s in spec.sources]
+        node_val[spec.target] = np.asarray(jax.vmap(rel.fn)(*map(jnp.asarray, x)))
+    for i, node in enumerate(model.sensor_node):
+        out[:, i] = node_val[node]
+    return out
+
+
+def _spacecraft_readings(k: int, batch: int) -> np.ndarray:
+    sys.path.insert(0, str(Path(__file__).parent))
+    from throughput import _faulty_readings
+
+    from scs_jax.apps.spacecraft import faults as F
+    from scs_jax.apps.spacecraft.params import SpacecraftParams
+    from scs_jax.apps.spacecraft.simulator import simulate
+
+    _, faulty = _faulty_readings(batch, jnp.float32)
+    blocks = [faulty]
+    for j in range(1, k):
+        sim = simulate(
+            SpacecraftParams(), jax.random.PRNGKey(j), batch, F.no_fault(batch), dtype=jnp.float32
+        )
+        blocks.append(np.asarray(sim.readings))
+    return np.concatenate(blocks, axis=1)
+
+
+def _best(fn, repeat=2):
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn())
+    first = time.perf_counter() - t0
+    runs = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        runs.append(time.perf_counter() - t0)
+    return max(first - min(runs), 0.0), min(runs)
+
+
+def measure(model, readings, candidates, *, planned: bool, vmap_batch: int, plan_batch: int):
+    """µs per diagnosis for detection, vmap and planned isolation, and compile times."""
+    from scs_jax import engine, lanes
+    from scs_jax import planned as pl
+    from scs_jax.consistency import ChiSquare
+    from scs_jax.suspensions import candidate_masks
+
+    test = ChiSquare(engine._pfa_vector(model, 0.001))
+    table = engine.threshold_table(model, test, jnp.float32)
+    names, masks = candidate_masks(model, candidates)
+    r = jnp.asarray(readings[:plan_batch], jnp.float32)
+    det = _best(lambda: lanes.detect(model, r, {}, test, table)[0])
+    rv = r[:vmap_batch]
+    vm = _best(lambda: engine._isolate(model, rv, {}, jnp.asarray(masks), test, table, 64), 1)
+    out = {
+        "objects": model.n_objects,
+        "candidates": len(names),
+        "relations": len(model.relations),
+        "nodes": model.n_nodes,
+        "detected": float(np.mean(np.asarray(lanes.detect(model, r, {}, test, table)[0]).any(1))),
+        "detect_us": 1e6 * det[1] / plan_batch,
+        "detect_compile_s": det[0],
+        "vmap_us": 1e6 * vm[1] / vmap_batch,
+        "vmap_compile_s": vm[0],
+    }
+    if planned:
+        sched = pl.schedule(model, masks)
+        units = sum(len(b.relations) + len(b.nodes) for b in sched.bases)
+        units += sum(len(c.relations) + len(c.nodes) for c in sched.composed)
+        got = _best(lambda: pl.isolate(model, r, {}, sched, test, table))
+        out |= {
+            "planned_us": 1e6 * got[1] / plan_batch,
+            "planned_compile_s": got[0],
+            "planned_units": units,
+            "same_as_vmap": bool(
+                np.array_equal(
+                    np.asarray(pl.isolate(model, rv, {}, sched, test, table)),
+                    np.asarray(engine._isolate(model, rv, {}, jnp.asarray(masks), test, table, 64)),
+                )
+            ),
+        }
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default=None, help="directory for scaling.jsonl / .json / .png")
+    ap.add_argument(
+        "--max-planned-objects",
+        type=int,
+        default=300,
+        help="largest model for the planned kernel (its compile grows with the model)",
+    )
+    args = ap.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)
+    jax.config.update("jax_enable_compilation_cache", False)
+    from scs_jax.montecarlo import sweep
+
+    sizes = (10, 30, 100) if args.quick else SIZES
+    copies = (1, 2) if args.quick else (1, 2, 4, 8, 22)
+    plan_batch = 1024 if args.quick else 4096
+    points = [{"axis": "model", "family": f, "size": s} for f in ("chain", "tree") for s in sizes]
+    points += [{"axis": "model", "family": "spacecraft", "size": k} for k in copies]
+    n_pairs = (0, 100) if args.quick else (0, 100, 300, 990)
+    points += [{"axis": "candidates", "family": "spacecraft", "size": n} for n in n_pairs]
+
+    def evaluate(pt):
+        if pt["family"] == "spacecraft":
+            k = pt["size"] if pt["axis"] == "model" else 1
+            model = replicated_spacecraft(k)
+            readings = _spacecraft_readings(k, plan_batch)
+        else:
+            model = (chain if pt["family"] == "chain" else tree)(pt["size"])
+            readings = _truth_readings(model, plan_batch, seed=pt["size"])
+        cands = "singles"
+        if pt["axis"] == "candidates":
+            from scs_jax.suspensions import candidate_masks
+
+            pairs = [n for n in candidate_masks(model, "pairs")[0] if "+" in n]
+            pick = np.random.default_rng(0).choice(len(pairs), pt["size"], replace=False)
+            cands = list(model.candidate_names) + [tuple(pairs[i].split("+")) for i in sorted(pick)]
+        rec = measure(
+            model,
+            readings,
+            cands,
+            planned=model.n_objects <= args.max_planned_objects,
+            vmap_batch=64 if model.n_objects > 300 else 256,
+            plan_batch=plan_batch,
+        )
+        print(json.dumps({**pt, **rec}), file=sys.stderr, flush=True)
+        return rec
+
+    out = Path(args.out) if args.out else None
+    recs = sweep(points, evaluate, None if out is None else out / "scaling.jsonl", desc="scaling")
+    rows = [{**r["point"], **r["result"]} for r in recs]
+    summary = {"machine": str(jax.devices()[0]), "jax": jax.__version__, "rows": rows}
+    summary["fits"] = _fits(rows)
+    text = json.dumps(summary, indent=1)
+    print(text)
+    if out is not None:
+        (out / "scaling.json").write_text(text)
+        _plot(rows, out / "scaling.png")
+    return summary
+
+
+def _fits(rows):
+    """Log-log slopes: cost ∝ objects^slope (per family and method)."""
+    fits = {}
+    for fam in ("chain", "tree", "spacecraft"):
+        sub = [r for r in rows if r["family"] == fam and r["axis"] == "model"]
+        for key in ("detect_us", "vmap_us", "planned_us", "planned_compile_s"):
+            pts = [(r["objects"], r[key]) for r in sub if key in r and r[key] > 0]
+            if len(pts) >= 2:
+                x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
+                fits[f"{fam}.{key}"] = float(np.polyfit(x, y, 1)[0])
+    sub = [r for r in rows if r["axis"] == "candidates"]
+    for key in ("vmap_us", "planned_us"):
+        pts = [(r["candidates"], r[key]) for r in sub if key in r]
+        if len(pts) >= 2:
+            x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
+            fits[f"candidates.{key}"] = float(np.polyfit(x, y, 1)[0])
+    return fits
+
+
+def _plot(rows, path):
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    style = {"vmap_us": "o--", "planned_us": "s-", "detect_us": "^:"}
+    for fam, color in (("chain", "C0"), ("tree", "C1"), ("spacecraft", "C2")):
+        sub = [r for r in rows if r["family"] == fam and r["axis"] == "model"]
+        for key, st in style.items():
+            pts = [(r["objects"], r[key]) for r in sub if key in r]
+            if pts:
+                ax1.loglog(*zip(*pts, strict=True), st, color=color, label=f"{fam} {key[:-3]}")
+    ax1.set_xlabel("objects (components + sensors)")
+    ax1.set_ylabel("µs per diagnosis (singles + groups)")
+    ax1.legend(fontsize=7)
+    sub = [r for r in rows if r["axis"] == "candidates"]
+    for key, st in style.items():
+        pts = [(r["candidates"], r[key]) for r in sub if key in r]
+        if pts:
+            ax2.loglog(*zip(*pts, strict=True), st, label=key[:-3])
+    ax2.set_xlabel("candidates (spacecraft: singles + pairs)")
+    ax2.set_ylabel("µs per diagnosis")
+    ax2.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+if __name__ == "__main__":
+    main()
