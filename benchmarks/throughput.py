@@ -193,13 +193,13 @@ def main(argv=None) -> dict:
     )
     changes.append(
         _change(
-            "optimization barrier on the unsuspended verdicts",
-            "planned, no barrier",
+            "singles' verdicts without re-packing the nominal ones",
+            "planned, repack",
             _time(
-                lambda: planned.isolate(model, block, {}, sched, test, table, barrier=False),
+                lambda: planned.isolate(model, block, {}, sched, test, table, repack=True),
                 args.repeat,
             ),
-            "planned, barrier",
+            "planned",
             _time(lambda: planned.isolate(model, block, {}, sched, test, table), args.repeat),
             n_block,
         )

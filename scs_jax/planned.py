@@ -20,7 +20,6 @@ from collections.abc import Mapping
 from typing import NamedTuple
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -160,13 +159,14 @@ def isolate(
     sched: Schedule,
     test: AbstractConsistencyTest,
     table: Array,
-    barrier: bool = True,
+    repack: bool = False,
 ) -> Array:
     """[batch, n_candidates] bool: every node consistent under that candidate.
 
     readings: [batch, n_sensors]; params: {component: {field: [batch, ...]}};
-    table: [max_dof, n_nodes] thresholds (`engine.threshold_table`). `barrier=False`
-    only exists to measure what the barrier below saves (benchmarks/throughput.py).
+    table: [max_dof, n_nodes] thresholds (`engine.threshold_table`). `repack=True` is
+    the slower first version of the singles' verdicts, kept to measure the change
+    (benchmarks/throughput.py).
     """
     model, params = cast(model, readings.dtype), cast(params, readings.dtype)
     lanes = Lanes(model, params, readings, test, table)
@@ -191,20 +191,22 @@ def isolate(
             joint.append((k, len(requests), len(c.nodes)))
             requests += [(v, off, store) for v in c.nodes]
     rej = iter([lanes.reject(*r) for r in requests])
-    # A barrier materializes the unsuspended verdicts once: XLA would otherwise fuse
-    # (and so repeat) their computation into every candidate's verdict.
     nom = _pack(model, {v: next(rej) for v in range(model.n_nodes)}, None, batch)
-    nom = jax.lax.optimization_barrier(nom) if barrier else nom
     packed, bad = [], []
     for pl in sched.bases:
         mine = {v: next(rej) for v in pl.nodes}
-        keep = ~_node_mask(model, pl.nodes)[:, None]
-        b = jnp.any((nom & keep) != 0, axis=0)
+        if sched.composed or repack:
+            packed.append(_pack(model, mine, nom, batch))
+        if repack:
+            bad.append(jnp.any(packed[-1] != 0, axis=0))
+            continue
+        # A single's verdict: its own nodes' rejects, or a nominal reject elsewhere.
+        # (Reducing its packed words instead made XLA fuse the nominal packing into
+        # every candidate: 2/3 of the kernel's time in the profile.)
+        b = jnp.any((nom & ~_node_mask(model, pl.nodes)[:, None]) != 0, axis=0)
         for r in mine.values():
             b = b | r
         bad.append(b)
-        if sched.composed:
-            packed.append(_pack(model, mine, nom, batch))
     bad = jnp.stack(bad)
     if sched.composed:
         ia = np.array([c.a for c in sched.composed])

@@ -6,13 +6,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from scs_jax.consistency import ChiSquare, FixedThreshold
 from scs_jax import lanes
+from scs_jax.consistency import ChiSquare, FixedThreshold
 from scs_jax.engine import _detect, _isolate, diagnose, threshold_table
-from scs_jax.planned import isolate as _isolate_planned
-from scs_jax.planned import schedule
 from scs_jax.examples import adder_gains, adder_gains_readings
 from scs_jax.model import Function, Gain, Model, Sensor
+from scs_jax.planned import isolate as _isolate_planned
+from scs_jax.planned import schedule
 
 
 def test_figs_4_to_7_adder_fault_isolates_to_boundary_superstructure():
@@ -127,7 +127,9 @@ def test_no_recompile_for_same_shapes():
     planned = eqx.filter_jit(
         eqx.debug.assert_max_traces(_isolate_planned.__wrapped__, max_traces=1)
     )
-    lane_detect = eqx.filter_jit(eqx.debug.assert_max_traces(lanes.detect.__wrapped__, max_traces=1))
+    lane_detect = eqx.filter_jit(
+        eqx.debug.assert_max_traces(lanes.detect.__wrapped__, max_traces=1)
+    )
     sched = schedule(model, masks)
     for adder_out in (10.0, 0.0, 3.0):
         r = jnp.asarray(adder_gains_readings(adder_out))

@@ -20,6 +20,14 @@ SCRIPT = textwrap.dedent("""
     assert len(four.nodes.statistic.sharding.device_set) == 4
     np.testing.assert_array_equal(one.suspects, four.suspects)
     np.testing.assert_array_equal(one.nodes.statistic, four.nodes.statistic)
+    # The lane-layout kernels: detection from 1024 trials, planned isolation with pairs.
+    big = np.tile(r, (16, 1))
+    kw = dict(pfa=0.01, method="planned", chunk=1024, candidates="pairs")
+    one_p = diagnose(model, big, **kw)
+    four_p = diagnose(model, big, devices=jax.devices(), **kw)
+    np.testing.assert_array_equal(one_p.suspects, four_p.suspects)
+    np.testing.assert_array_equal(one_p.nodes.statistic, four_p.nodes.statistic)
+    np.testing.assert_array_equal(one_p.suspects[:128, :len(one.candidate_names)], one.suspects)
     print("OK", int(np.sum(one.detected)))
 """)
 

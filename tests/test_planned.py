@@ -1,0 +1,102 @@
+"""Planned isolation's build step and the lane-layout kernels.
+
+The exactness argument of `scs_jax.planned` (a pair {a, b} is its singles' results plus
+joint work on R_a ∩ R_b and N_a ∩ N_b) rests on one property of `plan`: the closure of
+a union is the union of the closures. Checked here on every pair of objects of random
+models; the kernels' results against `scs_jax.reference` are in
+test_reference_equivalence.py.
+"""
+
+import itertools
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from strategies import random_case
+
+from scs_jax import engine, lanes, planned
+from scs_jax.consistency import ChiSquare
+from scs_jax.examples import adder_gains, adder_gains_readings
+from scs_jax.suspensions import candidate_masks
+
+
+@pytest.mark.parametrize("topology", range(8))
+def test_plan_of_a_pair_is_the_union_of_its_singles(topology):
+    model = random_case(topology, 0, batch=1).declared.build()
+    n = model.n_objects
+    one = [planned.plan(model, np.eye(n, dtype=bool)[i]) for i in range(n)]
+    for a, b in itertools.combinations(range(n), 2):
+        mask = np.zeros(n, bool)
+        mask[[a, b]] = True
+        both = planned.plan(model, mask)
+        assert set(both.relations) == set(one[a].relations) | set(one[b].relations)
+        assert set(both.nodes) == set(one[a].nodes) | set(one[b].nodes)
+        assert list(both.relations) == sorted(both.relations)  # schedule order
+
+
+def test_plan_of_the_adder_example_by_hand():
+    # Suspending the adder (Figs. 4–7) removes its three relations (into m, n, s). The
+    # gains' reverse relations read m and n, which fall back on the adder's messages
+    # when their sensor reading is missing (NaN), so those two can change too, and
+    # with them the nodes u and w.
+    model = adder_gains()
+    mask = np.zeros(model.n_objects, bool)
+    mask[model.object_names.index("adder")] = True
+    p = planned.plan(model, mask)
+    assert {model.relations[k].label for k in p.relations} == {
+        "adder: m, n -> s",
+        "adder: s, n -> m",
+        "adder: s, m -> n",
+        "gain_1: m -> u",
+        "gain_2: n -> w",
+    }
+    assert {model.node_names[v] for v in p.nodes} == {"u", "m", "w", "n", "s"}
+
+
+def test_schedule_composes_pairs_only_when_both_singles_are_candidates():
+    model = adder_gains()
+    names, masks = candidate_masks(
+        model, ["gain_1", "adder", ("gain_1", "adder"), ("gain_1", "s_sensor")]
+    )
+    s = planned.schedule(model, masks)
+    assert len(s.bases) == 3 and len(s.composed) == 1  # gain_1+s_sensor has no s_sensor single
+    c = s.composed[0]
+    assert (s.bases[c.a].suspended, s.bases[c.b].suspended) == ((0,), (2,))
+    assert set(c.relations) == set(s.bases[c.a].relations) & set(s.bases[c.b].relations)
+    assert set(c.nodes) == set(s.bases[c.a].nodes) & set(s.bases[c.b].nodes)
+    assert sorted(s.rows) == list(range(4))
+
+
+def test_lane_detection_in_blocks_equals_per_trial_detection():
+    # 8192 trials run as two lax.map blocks of 4096 in lanes.detect.
+    model = adder_gains(sigma=0.1)
+    rng = np.random.default_rng(5)
+    r = adder_gains_readings(10.0).repeat(8192, 0) + rng.normal(0, 0.1, (8192, 5))
+    r[rng.random(8192) < 0.05, 4] += 1.0
+    r[rng.random(8192) < 0.05, 1] = np.nan
+    r = jnp.asarray(r)
+    test = ChiSquare(jnp.asarray(0.01))
+    table = engine.threshold_table(model, test, r.dtype)
+    want = engine._detect(model, r, {}, test, table)
+    got = lanes.detect(model, r, {}, test, table)
+    assert 0 < int(np.sum(np.any(want.reject, axis=1))) < 8192
+    for name, a, b in zip(want._fields, want, got, strict=True):
+        if name in ("reject", "dof", "threshold"):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+        else:
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), 1e-12, 1e-12, err_msg=name)
+
+
+def test_auto_uses_the_planned_kernel_from_4096_isolated_trials(monkeypatch):
+    model = adder_gains(sigma=0.1)
+    calls = []
+    real = planned.isolate
+    monkeypatch.setattr(engine, "_isolate_planned", lambda *a, **k: calls.append(1) or real(*a))
+    rng = np.random.default_rng(0)
+    r = adder_gains_readings(0.0).repeat(4096, 0) + rng.normal(0, 0.1, (4096, 5))
+    a = engine.diagnose(model, r, pfa=0.01)
+    assert calls and bool(np.all(a.detected))
+    calls.clear()
+    b = engine.diagnose(model, r[:4095], pfa=0.01)
+    assert not calls
+    np.testing.assert_array_equal(a.suspects[:4095], b.suspects)
