@@ -157,7 +157,7 @@ def _best(fn, repeat=2):
     return max(first - min(runs), 0.0), min(runs)
 
 
-def measure(model, readings, candidates, *, planned: bool, vmap_batch: int, plan_batch: int):
+def measure(model, readings, candidates, *, max_units: int, vmap_batch: int, plan_batch: int):
     """µs per diagnosis for detection, vmap and planned isolation, and compile times."""
     from scs_jax import engine, lanes
     from scs_jax import planned as pl
@@ -182,21 +182,19 @@ def measure(model, readings, candidates, *, planned: bool, vmap_batch: int, plan
         "vmap_us": 1e6 * vm[1] / vmap_batch,
         "vmap_compile_s": vm[0],
     }
-    if planned:
-        sched = pl.schedule(model, masks)
-        units = sum(len(b.relations) + len(b.nodes) for b in sched.bases)
-        units += sum(len(c.relations) + len(c.nodes) for c in sched.composed)
+    # The planned kernel unrolls every candidate's changes: its size ("units", relations
+    # + node tests) sets its compile time and memory, so big ones are skipped.
+    sched = pl.schedule(model, masks)
+    units = sched.units
+    out["planned_units"] = units
+    if units <= max_units:
         got = _best(lambda: pl.isolate(model, r, {}, sched, test, table))
+        mine = np.asarray(pl.isolate(model, r, {}, sched, test, table))[:vmap_batch]
+        theirs = np.asarray(engine._isolate(model, rv, {}, jnp.asarray(masks), test, table, 64))
         out |= {
             "planned_us": 1e6 * got[1] / plan_batch,
             "planned_compile_s": got[0],
-            "planned_units": units,
-            "same_as_vmap": bool(
-                np.array_equal(
-                    np.asarray(pl.isolate(model, rv, {}, sched, test, table)),
-                    np.asarray(engine._isolate(model, rv, {}, jnp.asarray(masks), test, table, 64)),
-                )
-            ),
+            "same_as_vmap": bool(np.array_equal(mine, theirs)),
         }
     return out
 
@@ -206,10 +204,10 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default=None, help="directory for scaling.jsonl / .json / .png")
     ap.add_argument(
-        "--max-planned-objects",
+        "--max-planned-units",
         type=int,
-        default=300,
-        help="largest model for the planned kernel (its compile grows with the model)",
+        default=1700,
+        help="largest planned kernel (relations + node tests unrolled) to compile",
     )
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
@@ -243,7 +241,7 @@ def main(argv=None):
             model,
             readings,
             cands,
-            planned=model.n_objects <= args.max_planned_objects,
+            max_units=args.max_planned_units,
             vmap_batch=64 if model.n_objects > 300 else 256,
             plan_batch=plan_batch,
         )

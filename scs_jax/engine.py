@@ -23,7 +23,7 @@ from .consistency import AbstractConsistencyTest, ChiSquare
 from .messages import cast, relation_output, select, with_fields
 from .model import CompiledModel
 from .parity import node_wls
-from .planned import cached_schedule
+from .planned import best_schedule
 from .planned import isolate as _isolate_planned
 from .sharding import shard_trials
 from .suspensions import candidate_masks
@@ -321,7 +321,8 @@ def diagnose(
             relations and nodes its suspension can change, and builds pairs of objects
             from their singles (exact; fastest to run, slower to compile); "vmap"
             evaluates the whole model under every mask with `vmap`; "auto" plans when
-            at least 4096 trials are isolated in the call. Both give the same
+            at least 4096 trials are isolated in the call and the planned kernel is
+            small enough to compile quickly (`Schedule.units` <= 2500). Both give the same
             diagnoses (tested against each other and `scs_jax.reference`).
         devices: shard trials across these devices (`scs_jax.sharding`); the batch
             and `chunk` must be divisible by their number. Results equal one device's.
@@ -339,36 +340,51 @@ def diagnose(
     if method not in ("auto", "planned", "vmap"):
         raise ValueError(f"method must be 'auto', 'planned' or 'vmap'; got {method!r}.")
     which = np.flatnonzero(np.asarray(detected)) if compact else np.arange(readings.shape[0])
-    # The planned kernel runs 100x faster or more, but takes longer to compile.
-    planned = method == "planned" or (method == "auto" and which.size >= _PLANNED_MIN_TRIALS)
-    chunk = _CHUNK["planned" if planned else "vmap"] if chunk is None else chunk
-    if not isinstance(chunk, int | np.integer) or chunk < 1:
+    if chunk is not None and (not isinstance(chunk, int | np.integer) or chunk < 1):
         raise ValueError(f"chunk must be a positive number of trials; got {chunk!r}.")
     consistent = np.zeros((readings.shape[0], len(names)), dtype=bool)
-    if planned:
-        sched = cached_schedule(model, masks)
+    parts = [(which, None)]
+    if method != "vmap":
+        # Trials whose readings are all finite may use the planned kernel's smaller
+        # closures (`planned.plan(complete=True)`); the others need the general ones.
+        complete, general = best_schedule(model, masks)
+        parts = [(which, general)]
+        if complete is not general:
+            finite = np.asarray(jnp.all(jnp.isfinite(readings), axis=1))[which]
+            parts = [(which[finite], complete), (which[~finite], general)]
+    for rows, sched in parts:
+        # The planned kernel runs 100x faster or more, but takes longer to compile.
+        planned = sched is not None and (
+            method == "planned"
+            or (rows.size >= _PLANNED_MIN_TRIALS and sched.units <= _PLANNED_MAX_UNITS)
+        )
+        size = _CHUNK["planned" if planned else "vmap"] if chunk is None else int(chunk)
+        if planned:
 
-        def kernel(r, q):
-            return _isolate_planned(model, r, q, sched, test, table)
-    else:
-        masks = jnp.asarray(masks)
+            def kernel(r, q, sched=sched):
+                return _isolate_planned(model, r, q, sched, test, table)
+        else:
+            jmasks = jnp.asarray(masks)
 
-        def kernel(r, q):
-            return _isolate(model, r, q, masks, test, table, chunk)
+            def kernel(r, q, jmasks=jmasks, size=size):
+                return _isolate(model, r, q, jmasks, test, table, size)
 
-    # Fixed blocks of `chunk` trials (the last one padded by repetition) so that
-    # isolation compiles once per model and candidate set, whatever the detections.
-    for start in range(0, which.size, chunk):
-        block = which[start : start + chunk]
-        take = np.concatenate([block, np.full(chunk - block.size, block[-1])])
-        sub = place(jax.tree.map(lambda a, take=take: a[take], (readings, p)))
-        consistent[block] = np.asarray(kernel(*sub))[: block.size]
+        # Fixed blocks of `size` trials (the last one padded by repetition) so that
+        # isolation compiles once per model and candidate set, whatever the detections.
+        for start in range(0, rows.size, size):
+            block = rows[start : start + size]
+            take = np.concatenate([block, np.full(size - block.size, block[-1])])
+            sub = place(jax.tree.map(lambda a, take=take: a[take], (readings, p)))
+            consistent[block] = np.asarray(kernel(*sub))[: block.size]
     suspects = jnp.asarray(consistent) & detected[:, None]
     return Diagnosis(detected, suspects, jnp.any(suspects, axis=-1), nodes, names, model.node_names)
 
 
 _LANES_MIN_TRIALS = 1024  # from here the lane-layout detection's runtime beats its compile
 _PLANNED_MIN_TRIALS = 4096  # trials to isolate in one call: below, compile time dominates
+# Above this unrolled size (spacecraft: 408 for singles + groups, 2058 with pairs) the
+# planned kernel's compile takes minutes and GBs; "vmap" compiles in seconds.
+_PLANNED_MAX_UNITS = 2500
 _CHUNK = {"vmap": 256, "planned": 4096}
 
 

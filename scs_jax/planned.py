@@ -57,20 +57,39 @@ class Schedule(NamedTuple):
     composed: tuple[Composed, ...]
     rows: tuple[int, ...]
 
+    @property
+    def units(self) -> int:
+        """Relation evaluations + node tests the kernel unrolls beyond the unsuspended
+        run: its compile time and memory grow with this."""
+        n = sum(len(b.relations) + len(b.nodes) for b in self.bases)
+        return n + sum(len(c.relations) + len(c.nodes) for c in self.composed)
 
-def plan(model: CompiledModel, mask: np.ndarray) -> Plan:
-    """The relations and nodes a suspension mask can affect (build-time closure)."""
+
+def plan(model: CompiledModel, mask: np.ndarray, complete: bool = False) -> Plan:
+    """The relations and nodes a suspension mask can affect (build-time closure).
+
+    By default the closure holds for any trial: a change travels on through a node
+    with sensors too, since a reading may be missing (NaN) and the node then falls back
+    on relation messages. `complete=True` is the closure for trials whose readings are
+    all finite: a node with an unsuspended sensor then stops every change (sensor
+    preference), so the closure stays local (a chain of n sensed gains: O(1) per
+    candidate instead of O(n)).
+    """
     n_comp = len(model.component_names)
     off = set(np.flatnonzero(mask).tolist())
     off_sensors = {i - n_comp for i in off if i >= n_comp}
     changed: set[int] = set()
     order = []
+
+    def reads_change(src) -> bool:
+        if any(s in off_sensors for s in src.sensors):
+            return True  # the best sensor may change (or the node falls back)
+        if complete and src.sensors:
+            return False  # an unsuspended, finite reading is what the relation reads
+        return any(j in changed for j in src.relations)
+
     for pos, spec in enumerate(model.relations):
-        hit = spec.component in off or any(
-            any(s in off_sensors for s in src.sensors) or any(j in changed for j in src.relations)
-            for src in spec.sources
-        )
-        if hit:
+        if spec.component in off or any(reads_change(src) for src in spec.sources):
             changed.add(spec.id)
             order.append(pos)
     nodes = {model.sensor_node[s] for s in off_sensors}
@@ -78,8 +97,14 @@ def plan(model: CompiledModel, mask: np.ndarray) -> Plan:
     return Plan(tuple(sorted(off)), tuple(order), tuple(sorted(nodes)))
 
 
-def schedule(model: CompiledModel, masks: np.ndarray) -> Schedule:
-    """Bases and composed pairs for candidate masks [n_candidates, n_objects]."""
+def schedule(model: CompiledModel, masks: np.ndarray, complete: bool = False) -> Schedule:
+    """Bases and composed pairs for candidate masks [n_candidates, n_objects].
+
+    `complete=True` (trials with every reading finite) uses the local closures of
+    `plan(..., complete=True)` and composes nothing: the pair argument needs the
+    closures of the default plan (under a pair, a node whose sensor a suspends falls
+    back on messages b changed, which b's complete closure omits).
+    """
     masks = np.asarray(masks, dtype=bool)
     single = {}  # object id -> candidate index of that single
     for i, m in enumerate(masks):
@@ -91,11 +116,11 @@ def schedule(model: CompiledModel, masks: np.ndarray) -> Schedule:
     pairs: list[tuple[int, int, int]] = []  # (candidate, object a, object b)
     for i, m in enumerate(masks):
         on = np.flatnonzero(m)
-        if on.size == 2 and all(int(o) in single for o in on):
+        if not complete and on.size == 2 and all(int(o) in single for o in on):
             pairs.append((i, int(on[0]), int(on[1])))
         else:
             base_of[i] = len(bases)
-            bases.append(plan(model, m))
+            bases.append(plan(model, m, complete))
     rows = [0] * len(masks)
     for i, b in base_of.items():
         rows[i] = b
@@ -114,14 +139,24 @@ _SCHEDULES: dict = {}
 _SCHEDULES_MAX = 64
 
 
-def cached_schedule(model: CompiledModel, masks: np.ndarray) -> Schedule:
+def cached_schedule(model: CompiledModel, masks: np.ndarray, complete: bool = False) -> Schedule:
     """`schedule`, cached per model structure and candidate set (bounded)."""
-    key = (model.relations, model.slots, model.sensor_node, masks.tobytes(), masks.shape)
+    key = (model.relations, model.slots, model.sensor_node, masks.tobytes(), masks.shape, complete)
     if key not in _SCHEDULES:
         if len(_SCHEDULES) >= _SCHEDULES_MAX:
             _SCHEDULES.pop(next(iter(_SCHEDULES)))
-        _SCHEDULES[key] = schedule(model, masks)
+        _SCHEDULES[key] = schedule(model, masks, complete)
     return _SCHEDULES[key]
+
+
+def best_schedule(model: CompiledModel, masks: np.ndarray) -> tuple[Schedule, Schedule]:
+    """(for trials with all readings finite, for any trial): the complete-readings
+    schedule when it is the smaller one (no pairs to compose), else the default."""
+    default = cached_schedule(model, masks)
+    if default.composed:
+        return default, default
+    complete = cached_schedule(model, masks, complete=True)
+    return (complete if complete.units < default.units else default), default
 
 
 def _pack(model: CompiledModel, rejects: Mapping[int, Array], base: list[Array] | None, batch):

@@ -51,6 +51,32 @@ def test_plan_of_the_adder_example_by_hand():
         "gain_2: n -> w",
     }
     assert {model.node_names[v] for v in p.nodes} == {"u", "m", "w", "n", "s"}
+    # With every reading finite, the sensors at m and n stop that: only the adder's
+    # own relations and the nodes they write.
+    c = planned.plan(model, mask, complete=True)
+    assert {model.relations[k].label.split(":")[0] for k in c.relations} == {"adder"}
+    assert {model.node_names[v] for v in c.nodes} == {"m", "n", "s"}
+
+
+def test_complete_readings_keep_a_sensed_chain_local():
+    # Gains in series with a sensor at every node: O(1) changes per candidate when
+    # readings are complete, O(n) otherwise (a missing reading lets a change travel).
+    from scs_jax.model import Gain, Model, Sensor
+
+    n = 12
+    model = Model(
+        [Gain(f"g{i}", f"x{i - 1}", f"x{i}", 2.0) for i in range(1, n + 1)],
+        [Sensor(f"s{i}", f"x{i}", 0.1) for i in range(n + 1)],
+    ).build()
+    _, masks = candidate_masks(model, "singles")
+    general = planned.schedule(model, masks)
+    complete = planned.schedule(model, masks, complete=True)
+    # A gain: its two relations and two nodes. A sensor: the relations reading its
+    # node (one per neighbouring gain), the nodes they write, and its own node.
+    want = 4 * n + sum(1 + 2 * ((i > 0) + (i < n)) for i in range(n + 1))
+    assert complete.units == want
+    assert general.units > 4 * complete.units
+    assert planned.best_schedule(model, masks) == (complete, general)
 
 
 def test_schedule_composes_pairs_only_when_both_singles_are_candidates():
@@ -100,3 +126,14 @@ def test_auto_uses_the_planned_kernel_from_4096_isolated_trials(monkeypatch):
     b = engine.diagnose(model, r[:4095], pfa=0.01)
     assert not calls
     np.testing.assert_array_equal(a.suspects[:4095], b.suspects)
+
+
+def test_auto_keeps_the_vmap_kernel_when_the_planned_one_is_too_big(monkeypatch):
+    # A long chain with sensors everywhere unrolls O(n²) work per planned kernel
+    # (any missing reading lets a change travel on): "auto" must not compile that.
+    model = adder_gains(sigma=0.1)
+    monkeypatch.setattr(engine, "_PLANNED_MAX_UNITS", 1)
+    monkeypatch.setattr(engine, "_isolate_planned", lambda *a, **k: pytest.fail("planned"))
+    rng = np.random.default_rng(1)
+    r = adder_gains_readings(0.0).repeat(4096, 0) + rng.normal(0, 0.1, (4096, 5))
+    assert bool(np.all(engine.diagnose(model, r, pfa=0.01).detected))

@@ -18,10 +18,13 @@ The engine compiles once per model structure, consistency test and isolation met
 (seconds each for "vmap", ~10x that for "planned"), so each random topology carries
 VARIANTS parameterizations (array leaves only: one compile) of BATCH trials. Default:
 6 topologies x 4 variants x 32 trials, chi-square, isolation by "vmap" (768 cases) and
-by "planned" on one topology (128); FixedThreshold (128), Percent (64), per-node P(FA)
-as a dict with and without compaction (64), pairs and a custom candidate list (64):
-1216 engine-vs-reference comparisons. SCS_REFERENCE_TOPOLOGIES / _VARIANTS / _PLANNED
-("all", or "0,3") widen the sweep.
+by "planned" on two (256; complete-readings closures for NaN-free trials); FixedThreshold (128), Percent (64), per-node P(FA)
+as a dict with and without compaction (64), all pairs by both methods on one topology
+(64; "planned" composes pairs from singles), custom candidate lists by both (128):
+1472 engine-vs-reference comparisons, plus the lane-layout detection against the
+per-trial one on every topology. SCS_REFERENCE_TOPOLOGIES / _VARIANTS / _PLANNED /
+_PAIRS ("all", or "0,3") widen the sweep; with _PLANNED=all _PAIRS=all (6 topologies)
+every comparison held (2026-12-16, 15 min).
 """
 
 import functools
@@ -43,7 +46,7 @@ from scs_jax.suspensions import candidate_masks
 TOPOLOGIES = int(os.environ.get("SCS_REFERENCE_TOPOLOGIES", 6))
 VARIANTS = int(os.environ.get("SCS_REFERENCE_VARIANTS", 4))
 # Topologies also isolated with method="planned" (~10x the compile time of "vmap"), or "all".
-_PLANNED = os.environ.get("SCS_REFERENCE_PLANNED", "4")
+_PLANNED = os.environ.get("SCS_REFERENCE_PLANNED", "2,4")
 PLANNED = range(TOPOLOGIES) if _PLANNED == "all" else [int(t) for t in _PLANNED.split(",")]
 # Topologies diagnosed with all pairs (the reference's pairs are slow), or "all".
 _PAIRS = os.environ.get("SCS_REFERENCE_PAIRS", "1")
