@@ -18,9 +18,10 @@ The engine compiles once per model structure, consistency test and isolation met
 (seconds each for "vmap", ~10x that for "planned"), so each random topology carries
 VARIANTS parameterizations (array leaves only: one compile) of BATCH trials. Default:
 6 topologies x 4 variants x 32 trials, chi-square, isolation by "vmap" (768 cases) and
-by "planned" on two (256; complete-readings closures for NaN-free trials); FixedThreshold (128), Percent (64), per-node P(FA)
-as a dict with and without compaction (64), all pairs by both methods on one topology
-(64; "planned" composes pairs from singles), custom candidate lists by both (128):
+by "planned" on two (256; NaN-free trials use its complete-readings closures);
+FixedThreshold (128), Percent (64), per-node P(FA) as a dict with and without
+compaction (64), all pairs by both methods on one topology (64; "planned" composes
+pairs from singles), custom candidate lists by both (128):
 1472 engine-vs-reference comparisons, plus the lane-layout detection against the
 per-trial one on every topology. SCS_REFERENCE_TOPOLOGIES / _VARIANTS / _PLANNED /
 _PAIRS ("all", or "0,3") widen the sweep; with _PLANNED=all _PAIRS=all (6 topologies)
