@@ -182,9 +182,9 @@ def measure(model, readings, candidates, *, max_units: int, vmap_batch: int, pla
         "vmap_us": 1e6 * vm[1] / vmap_batch,
         "vmap_compile_s": vm[0],
     }
-    # The planned kernel unrolls every candidate's changes: its size ("units", relations
-    # + node tests) sets its compile time and memory, so big ones are skipped.
-    sched = pl.schedule(model, masks)
+    # The planned kernel unrolls every candidate's changes: its size ("units", relation
+    # evaluations + node tests) sets its compile time and memory; big ones are skipped.
+    sched = pl.best_schedule(model, masks)[0]  # the trials have complete readings
     units = sched.units
     out["planned_units"] = units
     if units <= max_units:
