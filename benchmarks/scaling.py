@@ -30,7 +30,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-SIZES = (10, 30, 100, 300, 1000)  # target object counts
+# Target object counts. 300 and 1000 build and run, but compile times grow faster than
+# linearly (a 99-object chain: detection 11-18 s, vmap 27 s, planned 89 s), so the
+# default stops at 100; `--sizes 10,30,100,300,1000` goes on.
+SIZES = (10, 30, 100)
 
 
 def chain(n_objects: int):
@@ -209,17 +212,23 @@ def main(argv=None):
         default=1700,
         help="largest planned kernel (relations + node tests unrolled) to compile",
     )
+    ap.add_argument("--sizes", default=None, help="object counts, e.g. 10,30,100,300")
+    ap.add_argument("--copies", default=None, help="spacecraft copies, e.g. 1,2,4,8")
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     jax.config.update("jax_enable_compilation_cache", False)
     from scs_jax.montecarlo import sweep
 
-    sizes = (10, 30, 100) if args.quick else SIZES
-    copies = (1, 2) if args.quick else (1, 2, 4, 8, 22)
+    sizes = (10, 30) if args.quick else SIZES
+    copies = (1, 2) if args.quick else (1, 2, 4)
+    if args.sizes:
+        sizes = tuple(int(x) for x in args.sizes.split(","))
+    if args.copies:
+        copies = tuple(int(x) for x in args.copies.split(","))
     plan_batch = 1024 if args.quick else 4096
     points = [{"axis": "model", "family": f, "size": s} for f in ("chain", "tree") for s in sizes]
     points += [{"axis": "model", "family": "spacecraft", "size": k} for k in copies]
-    n_pairs = (0, 100) if args.quick else (0, 100, 300, 990)
+    n_pairs = (0, 100) if args.quick else (0, 100, 300)
     points += [{"axis": "candidates", "family": "spacecraft", "size": n} for n in n_pairs]
 
     def evaluate(pt):
