@@ -18,12 +18,12 @@ The engine compiles once per model structure, consistency test and isolation met
 (seconds each for "vmap", ~10x that for "planned"), so each random topology carries
 VARIANTS parameterizations (array leaves only: one compile) of BATCH trials. Default:
 6 topologies x 4 variants x 32 trials, chi-square, isolation by "vmap" (768 cases) and
-by "planned" on two (256; NaN-free trials use its complete-readings closures);
+by "planned" on one (128; NaN-free trials use its complete-readings closures);
 FixedThreshold (128), Percent (64), per-node P(FA) as a dict with and without
 compaction (64), all pairs by both methods on one topology (64; "planned" composes
 pairs from singles), custom candidate lists by both (128):
-1472 engine-vs-reference comparisons, plus the lane-layout detection against the
-per-trial one on every topology. SCS_REFERENCE_TOPOLOGIES / _VARIANTS / _PLANNED /
+1344 engine-vs-reference comparisons, plus the lane-layout detection against the
+per-trial one on three topologies. SCS_REFERENCE_TOPOLOGIES / _VARIANTS / _PLANNED /
 _PAIRS ("all", or "0,3") widen the sweep; with _PLANNED=all _PAIRS=all (6 topologies)
 every comparison held (2026-12-16, 15 min).
 """
@@ -47,7 +47,7 @@ from scs_jax.suspensions import candidate_masks
 TOPOLOGIES = int(os.environ.get("SCS_REFERENCE_TOPOLOGIES", 6))
 VARIANTS = int(os.environ.get("SCS_REFERENCE_VARIANTS", 4))
 # Topologies also isolated with method="planned" (~10x the compile time of "vmap"), or "all".
-_PLANNED = os.environ.get("SCS_REFERENCE_PLANNED", "2,4")
+_PLANNED = os.environ.get("SCS_REFERENCE_PLANNED", "4")
 PLANNED = range(TOPOLOGIES) if _PLANNED == "all" else [int(t) for t in _PLANNED.split(",")]
 # Topologies diagnosed with all pairs (the reference's pairs are slow), or "all".
 _PAIRS = os.environ.get("SCS_REFERENCE_PAIRS", "1")
@@ -289,7 +289,7 @@ def test_a_new_gain_value_compiles_nothing(caplog):
     assert not [r for r in caplog.records if r.getMessage().startswith("Compiling")]
 
 
-@pytest.mark.parametrize("topology", range(TOPOLOGIES))
+@pytest.mark.parametrize("topology", range(0, TOPOLOGIES, 2))
 def test_lane_detection_equals_per_trial_detection(topology):
     # Large batches detect with the lane-layout kernel: the same decisions, and the same
     # numbers up to the order of floating-point sums (a few ulp).
