@@ -77,16 +77,19 @@ def _machine() -> dict:
     }
 
 
-def _change(name, before_label, before, after_label, after, n):
-    """One before/after pair measured in this run: rates in diagnoses (or trials) per s."""
+def _change(name, before_label, before, after_label, after, n, n_before=None):
+    """One before/after pair measured in this run: rates in diagnoses (or trials) per s.
+
+    `n_before`: trials of the "before" call when it ran fewer (rates are per trial)."""
+    n_before = n if n_before is None else n_before
     return {
         "change": name,
         "before": before_label,
         "after": after_label,
         "trials": n,
-        "before_per_s": n / before[1],
+        "before_per_s": n_before / before[1],
         "after_per_s": n / after[1],
-        "ratio": before[1] / after[1],
+        "ratio": (n / after[1]) / (n_before / before[1]),
         "before_compile_s": before[0],
         "after_compile_s": after[0],
     }
@@ -184,13 +187,7 @@ def main(argv=None) -> dict:
     # The vmap kernel runs 256 trials (seconds); rates are per trial, so they compare.
     vm = _time(lambda: engine._isolate(model, block[:256], {}, jm, test, table, 256), 1)
     pl = _time(lambda: planned.isolate(model, block, {}, sched, test, table), args.repeat)
-    changes.append(
-        {
-            **_change("recompute only what changes", "vmap", vm, "planned", pl, n_block),
-            "before_per_s": 256 / vm[1],
-            "ratio": (n_block / pl[1]) / (256 / vm[1]),
-        }
-    )
+    changes.append(_change("recompute only what changes", "vmap", vm, "planned", pl, n_block, 256))
     changes.append(
         _change(
             "singles' verdicts without re-packing the nominal ones",
@@ -211,9 +208,7 @@ def main(argv=None) -> dict:
     pl = _time(lambda: planned.isolate(model, block, {}, psched, test, table), args.repeat)
     changes.append(
         {
-            **_change("pairs composed from singles", "vmap", vm, "planned", pl, n_block),
-            "before_per_s": 256 / vm[1],
-            "ratio": (n_block / pl[1]) / (256 / vm[1]),
+            **_change("pairs composed from singles", "vmap", vm, "planned", pl, n_block, 256),
             "composed_pairs": len(psched.composed),
             "pairs_needing_joint_work": sum(bool(c.nodes) for c in psched.composed),
         }
