@@ -181,31 +181,32 @@ def main(argv=None) -> dict:
             n_block,
         )
     )
-    names, masks = candidate_masks(model, "singles")
-    sched = planned.schedule(model, masks)
-    jm = jnp.asarray(masks)
-    # The vmap kernel runs 256 trials (seconds); rates are per trial, so they compare.
-    vm = _time(lambda: engine._isolate(model, block[:256], {}, jm, test, table, 256), 1)
-    pl = _time(lambda: planned.isolate(model, block, {}, sched, test, table), args.repeat)
+
+    def vmap_vs_planned(candidates):
+        """(vmap, planned) timings; the vmap kernel runs 256 trials (seconds a call),
+        and rates are per trial, so they compare."""
+        masks = candidate_masks(model, candidates)[1]
+        sched, jm = planned.schedule(model, masks), jnp.asarray(masks)
+        vm = _time(lambda: engine._isolate(model, block[:256], {}, jm, test, table, 256), 1)
+        pl = _time(lambda: planned.isolate(model, block, {}, sched, test, table), args.repeat)
+        return vm, pl, sched
+
+    vm, pl, sched = vmap_vs_planned("singles")
     changes.append(_change("recompute only what changes", "vmap", vm, "planned", pl, n_block, 256))
+    repack = _time(
+        lambda: planned.isolate(model, block, {}, sched, test, table, repack=True), args.repeat
+    )
     changes.append(
         _change(
             "singles' verdicts without re-packing the nominal ones",
             "planned, repack",
-            _time(
-                lambda: planned.isolate(model, block, {}, sched, test, table, repack=True),
-                args.repeat,
-            ),
+            repack,
             "planned",
-            _time(lambda: planned.isolate(model, block, {}, sched, test, table), args.repeat),
+            pl,
             n_block,
         )
     )
-    _, pmasks = candidate_masks(model, "pairs")
-    psched = planned.schedule(model, pmasks)
-    pj = jnp.asarray(pmasks)
-    vm = _time(lambda: engine._isolate(model, block[:256], {}, pj, test, table, 256), 1)
-    pl = _time(lambda: planned.isolate(model, block, {}, psched, test, table), args.repeat)
+    vm, pl, psched = vmap_vs_planned("pairs")
     changes.append(
         {
             **_change("pairs composed from singles", "vmap", vm, "planned", pl, n_block, 256),

@@ -124,12 +124,6 @@ def check(
     return _check_values(z, s2, ok, test, table, np.arange(model.n_nodes))
 
 
-def _reject(z, s2, ok, test, table, nodes) -> Array:
-    """[n] verdicts of the nodes `nodes` from their [n, width] values (no estimates)."""
-    stat, dof = jax.vmap(test.statistic)(z, s2, ok)
-    return (dof >= 1) & (stat > table[jnp.clip(dof - 1, 0, table.shape[0] - 1), nodes])
-
-
 def _check_values(z, s2, ok, test, table, nodes) -> NodeStats:
     """Node tests from [n, width] values, variances and validity of the nodes `nodes`."""
     stat, dof = jax.vmap(test.statistic)(z, s2, ok)
