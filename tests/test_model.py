@@ -4,6 +4,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from scs_jax.engine import diagnose
+
 from scs_jax.engine import propagate
 from scs_jax.model import Adder, Function, Gain, Group, Linear, Model, Relation, Sensor
 
@@ -170,11 +172,20 @@ def test_malformed_components_raise_at_construction(make, match):
         make()
 
 
-def test_propagation_loop_is_rejected_naming_it():
+def test_propagation_loop_builds_and_one_pass_refuses_it_naming_it():
     # a feeds two gains whose outputs meet at an adder: with reverses, messages circulate.
     comps = [Gain("g1", "a", "b", 2.0), Gain("g2", "a", "c", 3.0), Adder("add", ("b", "c"), "d")]
-    with pytest.raises(ValueError, match=r"Propagation loop: .*'g1: .*'add: "):
-        Model(comps, [Sensor("sa", "a", 1.0), Sensor("sd", "d", 1.0)]).build()
+    model = Model(comps, [Sensor("sa", "a", 1.0), Sensor("sd", "d", 1.0)]).build()
+    assert model.loop is not None
+    z = np.array([[1.0, 5.0]])
+    with pytest.raises(ValueError, match=r"Propagation loop: .*'g1: .*'add: .*mode='global'"):
+        diagnose(model, z)
+    # The global mode needs no cut: d = 5 a is the one redundancy (dof 1), and
+    # D = (z_d − 5 z_a)² / (σ_d² + 25 σ_a²) by hand.
+    z = np.array([[1.0, 5.0], [1.0, 7.0]])
+    stats = diagnose(model, z, mode="global").nodes
+    np.testing.assert_array_equal(np.asarray(stats.dof)[:, 0], [1, 1])
+    np.testing.assert_allclose(np.asarray(stats.statistic)[:, 0], [0.0, 4.0 / 26.0], atol=1e-12)
 
 
 def test_loop_without_reverse_messages_is_fine():

@@ -52,6 +52,7 @@ class RelationSpec(NamedTuple):
     label: str  # "component: a, b -> c"
     target: int
     sources: tuple[SourceSpec, ...]
+    forward: bool = True  # target is one of the component's outputs (a constraint of its own)
 
 
 class CompiledModel(eqx.Module):
@@ -71,6 +72,9 @@ class CompiledModel(eqx.Module):
     relations: tuple[RelationSpec, ...] = eqx.field(static=True)  # in schedule order
     slots: tuple[tuple[int, ...], ...] = eqx.field(static=True)  # per node: value ids
     param_fields: tuple[tuple[str, ...], ...] = eqx.field(static=True)
+    # Why one-pass propagation cannot order the relations (None: it can). Such a model
+    # builds and runs in mode="global"; the one-pass mode refuses it with this message.
+    loop: str | None = eqx.field(static=True, default=None)
 
     @property
     def object_names(self) -> tuple[str, ...]:
@@ -279,7 +283,7 @@ class Model:
                 specs.append(SourceSpec(ui, tuple(sensors_at[ui]), others))
             sources.append(tuple(specs))
             deps.append(sorted({j for sp in specs for j in sp.relations}))
-        order = _topological(deps, [_label(comps[ci].name, r) for ci, _, r in rels])
+        order, loop = _topological(deps, [_label(comps[ci].name, r) for ci, _, r in rels])
 
         specs = tuple(
             RelationSpec(
@@ -289,6 +293,7 @@ class Model:
                 _label(comps[rels[k][0]].name, rels[k][2]),
                 node_of[rels[k][2].target],
                 sources[k],
+                rels[k][2].target in comps[rels[k][0]].outputs,
             )
             for k in order
         )
@@ -310,6 +315,7 @@ class Model:
             relations=specs,
             slots=slots,
             param_fields=param_fields,
+            loop=loop,
         )
 
 
@@ -328,8 +334,9 @@ def _array_fields(c: AbstractComponent):
             yield f.name, v
 
 
-def _topological(deps: list[list[int]], labels: list[str]) -> list[int]:
-    """Kahn's order (lowest id first); a cycle raises, naming the loop."""
+def _topological(deps: list[list[int]], labels: list[str]) -> tuple[list[int], str | None]:
+    """Kahn's order (lowest id first), and None; with a cycle, declaration order and a
+    message naming the loop (one-pass propagation refuses the model with it)."""
     n = len(deps)
     users = [[] for _ in range(n)]
     indeg = [len(d) for d in deps]
@@ -347,7 +354,7 @@ def _topological(deps: list[list[int]], labels: list[str]) -> list[int]:
                 ready.append(u)
         ready.sort()
     if len(order) == n:
-        return order
+        return order, None
     # Walk back along unresolved dependencies until a relation repeats: that is a loop.
     left = {k for k in range(n) if indeg[k] > 0}
     k, path = min(left), []
@@ -356,8 +363,11 @@ def _topological(deps: list[list[int]], labels: list[str]) -> list[int]:
         k = next(j for j in deps[k] if j in left)
     cycle = path[path.index(k) :][::-1]  # dependencies reversed: the order values flow
     loop = cycle + cycle[:1]
-    raise ValueError(
+    message = (
         "Propagation loop: " + " => ".join(repr(labels[j]) for j in loop) + ". Values would "
-        "circulate through distinct components; break the loop (e.g. drop a reverse relation "
-        "or split the node) as the thesis does for GNC loops."
+        "circulate through distinct components, so one-pass propagation (mode='one_pass') "
+        "cannot order them: diagnose this model with mode='global' (the whole model as one "
+        "least-squares system; loops need no cutting), or break the loop (e.g. drop a reverse "
+        "relation or split the node) as the thesis does for GNC loops."
     )
+    return list(range(n)), message

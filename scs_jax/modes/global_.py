@@ -1,0 +1,663 @@
+"""The global mode: the whole model as one constraint system, one parity-space test.
+
+Unknowns are the node values x [n_nodes]. Rows are residuals that vanish on a
+consistent model:
+
+- each component's forward relation (target among its outputs): x_t − f(x_sources),
+  variance q (its process noise; a reverse relation restates the same constraint and
+  adds nothing);
+- each sensor: x_node − z, variance σ².
+
+Per trial the weighted least-squares estimate is found by Gauss–Newton on the
+`jax.jacfwd` linearization, and the thesis's parity test (Eqs. 2.3–2.8) is applied to
+the whole system: with V a basis of the left null space of the Jacobian J (the parity
+space, Vᵀ J = 0), the parity vector π = Vᵀ r has covariance C = Vᵀ diag(s) V, and
+
+    D = πᵀ C⁻¹ π ~ χ²(dof),   dof = rank(C) = rows − rank(J) for noisy rows.
+
+Exact rows (σ = 0 or q = 0) enter with zero variance, never as huge weights: they
+shape the parity space and carry no noise. Every reading enters once, so shared
+readings and loops are exact by construction.
+
+A suspension removes rows (a component's constraints, a sensor's reading, a group's
+members). All candidates come from one factorization per trial by the deletion
+formula: with Bw = V L⁻ᵀ (C = L Lᵀ) and u = L⁻¹ π, removing rows R leaves
+
+    D_R = ‖(I − P_R) u‖²,   dof_R = dof − rank(Bw[R]),
+
+P_R the projector on the row space of Bw[R] (k × dof, k small). Nodes left
+unobservable by a suspension need no special case. Linear models (J independent of
+x and of the call's per-trial parameters, decided from the jaxpr) factor V once per
+call on the host in float64, and each trial costs a Cholesky of the small C; other
+models, trials with missing readings, and exact-only redundancies (two exact sensors
+of one node) take the general per-trial path (an SVD of the scaled Jacobian).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import ClassVar, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+from jax.extend import core as jcore
+
+from ..consistency import ChiSquare
+from ..messages import cast
+from ..model import CompiledModel
+from ._base import AbstractMode, Detection, NodeStats
+from .one_pass import blocks, padded_size, with_params
+
+__all__ = ["GlobalParity", "System", "system"]
+
+
+class System(NamedTuple):
+    """The rows of a model's global system (static, built once per model)."""
+
+    constraints: tuple[tuple[int, int, int, tuple[int, ...]], ...]  # (comp, local, target, srcs)
+    sensor_rows: tuple[int, ...]  # node of each sensor row (sensor order)
+    row_object: np.ndarray  # [n_rows] object id (components first, then sensors)
+    row_names: tuple[str, ...]
+    sensed: tuple[tuple[int, tuple[int, ...]], ...]  # initial guess: (node, sensors)
+    filled: tuple[tuple[int, int, int, tuple[int, ...]], ...]  # (node, comp, local, srcs)
+
+    @property
+    def n_rows(self) -> int:
+        return len(self.constraints) + len(self.sensor_rows)
+
+
+def _system(model: CompiledModel) -> System:
+    return _build_system(
+        model.relations,
+        model.sensor_node,
+        model.node_names,
+        model.component_names,
+        model.sensor_names,
+    )
+
+
+class _Static(NamedTuple):  # the static fields a System is built from
+    relations: tuple
+    sensor_node: tuple[int, ...]
+    node_names: tuple[str, ...]
+    component_names: tuple[str, ...]
+    sensor_names: tuple[str, ...]
+
+
+@functools.lru_cache(maxsize=64)
+def _build_system(*fields) -> System:
+    model = _Static(*fields)
+    nodes = model.node_names
+    cons, names, obj = [], [], []
+    fwd = set()
+    for spec in sorted(model.relations, key=lambda s: s.id):
+        if spec.forward:
+            srcs = tuple(src.node for src in spec.sources)
+            cons.append((spec.component, spec.local, spec.target, srcs))
+            names.append(spec.label)
+            obj.append(spec.component)
+            fwd.add(spec.component)
+    missing = [n for i, n in enumerate(model.component_names) if i not in fwd]
+    if missing:
+        raise ValueError(
+            f"mode='global': components {missing} offer no forward relation (one whose "
+            "target is among the component's outputs); the global mode takes a component's "
+            "forward relations as its constraints. Declare the constraint with the output "
+            "as its target."
+        )
+    n_comp = len(model.component_names)
+    for i, (s, v) in enumerate(zip(model.sensor_names, model.sensor_node, strict=True)):
+        names.append(f"{s} (reads {nodes[v]})")
+        obj.append(n_comp + i)
+    # Initial guess for Gauss–Newton: sensed nodes from their readings, then any relation
+    # (forward or reverse) whose sources are known, breadth first.
+    sensed = {}
+    for i, v in enumerate(model.sensor_node):
+        sensed.setdefault(v, []).append(i)
+    known = set(sensed)
+    filled = []
+    grew = True
+    while grew:
+        grew = False
+        for spec in sorted(model.relations, key=lambda s: s.id):
+            srcs = tuple(src.node for src in spec.sources)
+            if spec.target not in known and all(u in known for u in srcs):
+                filled.append((spec.target, spec.component, spec.local, srcs))
+                known.add(spec.target)
+                grew = True
+    return System(
+        tuple(cons),
+        tuple(model.sensor_node),
+        np.asarray(obj, dtype=np.int64),
+        tuple(names),
+        tuple((v, tuple(s)) for v, s in sensed.items()),
+        tuple(filled),
+    )
+
+
+def system(model: CompiledModel) -> System:
+    """The rows of `model`'s global system (row names, the object of each row)."""
+    return _system(model)
+
+
+# --- rows, for one trial ---------------------------------------------------------
+
+
+def _initial(model, sys: System, z: Array) -> Array:
+    rels = [c.relations() for c in model.components]
+    x = jnp.zeros((model.n_nodes,), z.dtype)
+    for v, sensors in sys.sensed:
+        zs = z[jnp.asarray(sensors)]
+        ok = jnp.isfinite(zs)
+        n = jnp.sum(ok)
+        x = x.at[v].set(
+            jnp.where(
+                n > 0, jnp.sum(jnp.where(ok, zs, 0.0)) / jnp.maximum(n, 1).astype(z.dtype), 0.0
+            )
+        )
+    for v, ci, li, srcs in sys.filled:
+        f = rels[ci][li].fn(*(x[u] for u in srcs))
+        x = x.at[v].set(jnp.where(jnp.isfinite(f), f, 0.0))
+    return x
+
+
+def _rows(model, sys: System, x: Array, z: Array):
+    """Residuals r [M], variances s [M], magnitudes [M] (for rounding tolerances)."""
+    rels = [c.relations() for c in model.components]
+    r, s, mag = [], [], []
+    for ci, li, t, srcs in sys.constraints:
+        rel = rels[ci][li]
+        xs = [x[u] for u in srcs]
+        f = rel.fn(*xs)
+        q = rel.q(*xs) if callable(rel.q) else rel.q
+        r.append(x[t] - f)
+        s.append(jnp.asarray(q, x.dtype))
+        mag.append(jnp.abs(x[t]) + jnp.abs(f))
+    if sys.sensor_rows:
+        xn = x[jnp.asarray(sys.sensor_rows)]
+        sig2 = model.sensor_sigma.astype(x.dtype) ** 2
+        return (
+            jnp.concatenate([jnp.stack(r), xn - z]) if r else xn - z,
+            jnp.concatenate([jnp.stack(s), sig2]) if s else sig2,
+            jnp.concatenate([jnp.stack(mag), jnp.abs(xn) + jnp.abs(z)])
+            if mag
+            else jnp.abs(xn) + jnp.abs(z),
+        )
+    return jnp.stack(r), jnp.stack(s), jnp.stack(mag)
+
+
+def _jacobian(model, sys, x, z):
+    return jax.jacfwd(lambda y: _rows(model, sys, y, z)[0])(x)
+
+
+# --- statistics under suspensions --------------------------------------------------
+
+
+def _project_out(A: Array, u: Array, tol: Array) -> tuple[Array, Array]:
+    """u minus its projection on the row space of A [k, p], and rank(A) (modified
+    Gram–Schmidt, twice: k is a handful of rows)."""
+    qs, rank = [], jnp.zeros((), jnp.int32)
+    for j in range(A.shape[0]):
+        v = A[j]
+        for _ in range(2):
+            for q in qs:
+                v = v - (q @ v) * q
+        n = jnp.sqrt(v @ v)
+        keep = n > tol
+        q = jnp.where(keep, v / jnp.where(keep, n, 1.0), 0.0)
+        qs.append(q)
+        rank = rank + keep.astype(jnp.int32)
+        u = u - (q @ u) * q
+    return u, rank
+
+
+class _Fit(NamedTuple):
+    """One trial's factorization (arrays of one trial)."""
+
+    u: Array  # [p] whitened parity vector: D = ‖u‖²
+    bw: Array  # [M, p] rows of the whitened parity basis
+    dof: Array
+    conflict: Array  # exact rows contradict each other (D = inf)
+    e: Array | None  # [M, M] exact-only parity directions (general path)
+    c: Array | None  # [M] their values (nonzero: a conflict)
+    x: Array  # [N] estimate
+    residual: Array  # [M] normalized residuals
+    tol: Array  # rank tolerance on rows of bw
+    ctol: Array
+    ok: Array  # False: the fast path cannot represent this trial
+
+
+def _stats(fit: _Fit, rows: Array, table: Array):
+    """(reject, D, dof) under the removal of `rows` [k] (index M = no row)."""
+    pad = lambda a: jnp.concatenate([a, jnp.zeros((1, a.shape[1]), a.dtype)])  # noqa: E731
+    A = pad(fit.bw)[rows]
+    u, conflict = fit.u, fit.conflict
+    if fit.e is not None:
+        # Exact-only parity directions touched by the removal (see the module docstring
+        # of the derivation in docs): a parity vector of the reduced system is Bw a + E b
+        # with (Bw a + E b)_R = 0.
+        er = pad(fit.e)[rows]
+        er_pinv = jnp.linalg.pinv(er)
+        proj = er @ er_pinv
+        u = u - A.T @ (er_pinv.T @ fit.c)
+        A = A - proj @ A
+        left = fit.c - er_pinv @ (er @ fit.c)
+        conflict = jnp.sqrt(left @ left) > fit.ctol
+    res, rank = _project_out(A, u, fit.tol)
+    dof = fit.dof - rank
+    d = jnp.where(conflict, jnp.inf, res @ res)
+    thr = table[jnp.clip(dof - 1, 0, table.shape[0] - 1), 0]
+    # NaN never passes as consistent.
+    reject = conflict | ((dof >= 1) & ~(d <= thr))
+    return reject, d, dof, thr
+
+
+# --- the general per-trial path ----------------------------------------------------
+
+
+def _fit_general(J, r, s, mag, x, eps) -> _Fit:
+    m, n = J.shape
+    valid = jnp.isfinite(r) & jnp.isfinite(s) & (s >= 0) & jnp.all(jnp.isfinite(J), axis=1)
+    r = jnp.where(valid, r, 0.0)
+    s = jnp.where(valid, s, 0.0)
+    J = jnp.where(valid[:, None], J, 0.0)
+    noisy = valid & (s > 0)
+    exact = valid & (s == 0)
+    rownorm = jnp.max(jnp.abs(J), axis=1)
+    rho = jnp.where(
+        noisy,
+        1.0 / jnp.sqrt(jnp.where(noisy, s, 1.0)),
+        jnp.where(exact & (rownorm > 0), 1.0 / jnp.where(rownorm > 0, rownorm, 1.0), 0.0),
+    )
+    jt = rho[:, None] * J
+    colnorm = jnp.sqrt(jnp.sum(jt**2, axis=0))
+    gam = jnp.where(colnorm > 0, 1.0 / jnp.where(colnorm > 0, colnorm, 1.0), 1.0)
+    jh = jt * gam
+    rt = rho * r
+    U, S, Wt = jnp.linalg.svd(jh, full_matrices=True)
+    Sm = jnp.zeros((m,), J.dtype).at[: min(m, n)].set(S[: min(m, n)])
+    tol = max(m, n) * eps * jnp.maximum(S[0], 1e-30)
+    in_range = Sm > tol
+    up = U * (~in_range)[None, :]
+    noisy_f = noisy.astype(J.dtype)
+    C = up.T @ (noisy_f[:, None] * up)
+    lam, Q = jnp.linalg.eigh(C)
+    pos = lam > m * eps * jnp.maximum(jnp.max(lam), 1.0)
+    bw = up @ (Q * jnp.where(pos, 1.0 / jnp.sqrt(jnp.where(pos, lam, 1.0)), 0.0)[None, :])
+    e = up @ (Q * (~pos)[None, :])
+    u = bw.T @ rt
+    c = e.T @ rt
+    ctol = 1e3 * eps * jnp.maximum(jnp.max(rho * mag), 1e-30)
+    conflict = jnp.sqrt(c @ c) > ctol
+    omega = bw @ u
+    fitted = noisy_f * omega
+    sinv = jnp.where(in_range[:n], 1.0 / jnp.where(in_range[:n], S, 1.0), 0.0)
+    delta = -(Wt.T @ (sinv * (U[:, :n].T @ (rt - fitted))))
+    wr = Wt * in_range[:n, None]
+    observable = jnp.sum(wr**2, axis=0) > 1 - 1e-3
+    x_hat = jnp.where(observable, x + gam * delta, jnp.nan)
+    leverage = jnp.sum(bw**2, axis=1)
+    resid = jnp.where(
+        noisy & (leverage > tol), omega / jnp.sqrt(jnp.where(leverage > tol, leverage, 1.0)), 0.0
+    )
+    rtol = 1e3 * eps * jnp.maximum(jnp.max(jnp.sqrt(leverage)), 1e-30)
+    return _Fit(
+        u,
+        bw,
+        jnp.sum(pos).astype(jnp.int32),
+        conflict,
+        e,
+        c,
+        x_hat,
+        resid,
+        rtol,
+        ctol,
+        jnp.ones((), bool),
+    )
+
+
+def _general(model, sys, z, params, iterations, eps) -> _Fit:
+    m = with_params(model, params)
+    x = _initial(m, sys, z)
+    fit = None
+    for step in range(iterations + 1):
+        r, s, mag = _rows(m, sys, x, z)
+        J = _jacobian(m, sys, x, z)
+        fit = _fit_general(J, r, s, mag, x, eps)
+        if step < iterations:
+            x = jnp.where(jnp.isfinite(fit.x), fit.x, x)
+    return fit
+
+
+# --- the fast path: a Jacobian that does not change between trials ---------------
+
+
+class _Basis(NamedTuple):
+    """Host float64 factorization of a constant Jacobian (arrays cast to the batch's dtype)."""
+
+    rho: np.ndarray  # [M] row scales
+    gam: np.ndarray  # [N] column scales
+    b0: np.ndarray  # [M, p] parity basis, whitened at the reference variances
+    pinv: np.ndarray  # [N, M] pseudo-inverse of the scaled Jacobian
+    observable: np.ndarray  # [N] bool
+    rank: int
+    exact_only: int  # parity directions without noise at the reference (0: fast path ok)
+
+
+def _host_basis(J: np.ndarray, s: np.ndarray, eps: float) -> _Basis:
+    m, n = J.shape
+    valid = np.isfinite(s) & np.all(np.isfinite(J), axis=1)
+    J = np.where(valid[:, None], J, 0.0)
+    s = np.where(valid, s, 0.0)
+    noisy = valid & (s > 0)
+    rownorm = np.max(np.abs(J), axis=1)
+    rho = np.where(
+        noisy,
+        1 / np.sqrt(np.where(noisy, s, 1)),
+        np.where(rownorm > 0, 1 / np.where(rownorm > 0, rownorm, 1), 0),
+    )
+    jt = rho[:, None] * J
+    colnorm = np.sqrt((jt**2).sum(0))
+    gam = np.where(colnorm > 0, 1 / np.where(colnorm > 0, colnorm, 1), 1.0)
+    jh = jt * gam
+    U, S, Wt = np.linalg.svd(jh, full_matrices=True)
+    tol = max(m, n) * eps * max(S[0] if S.size else 0.0, 1e-300)
+    rank = int(np.sum(S > tol))
+    V = U[:, rank:]
+    C0 = V.T @ (noisy[:, None] * V)
+    lam, Q = np.linalg.eigh(C0) if V.shape[1] else (np.zeros(0), np.zeros((0, 0)))
+    pos = lam > m * eps * max(lam.max() if lam.size else 0.0, 1.0)
+    b0 = V @ (Q[:, pos] / np.sqrt(lam[pos]))
+    sinv = 1 / S[:rank]
+    pinv = Wt[:rank].T @ (sinv[:, None] * U[:, :rank].T)
+    observable = (Wt[:rank] ** 2).sum(0) > 1 - 1e-3
+    return _Basis(rho, gam, b0, pinv, observable, rank, int((~pos).sum()))
+
+
+def _fit_fast(basis, r, s, x0, s_fn, iterations, eps) -> _Fit:
+    rho, gam, b0, pinv = basis
+    rt = rho * r
+    pi = b0.T @ rt
+    x = x0
+    fit = None
+    for step in range(iterations):
+        st = rho**2 * s
+        C = b0.T @ (st[:, None] * b0)
+        L = jnp.linalg.cholesky(C)
+        bw = jax.scipy.linalg.solve_triangular(L, b0.T, lower=True).T
+        u = jax.scipy.linalg.solve_triangular(L, pi, lower=True)
+        omega = bw @ u
+        delta = -(pinv @ (rt - st * omega))
+        x = x0 + gam * delta
+        leverage = jnp.sum(bw**2, axis=1)
+        rtol = 1e3 * eps * jnp.maximum(jnp.max(jnp.sqrt(leverage)), 1e-30)
+        noisy = st > 0
+        resid = jnp.where(
+            noisy & (leverage > rtol),
+            omega / jnp.sqrt(jnp.where(leverage > rtol, leverage, 1.0)),
+            0.0,
+        )
+        ok = (
+            jnp.all(jnp.isfinite(rt))
+            & jnp.all(jnp.isfinite(st))
+            & jnp.all(st >= 0)
+            & jnp.all(jnp.isfinite(u))
+            & jnp.all(jnp.isfinite(bw))
+        )
+        fit = _Fit(
+            u,
+            bw,
+            jnp.asarray(b0.shape[1], jnp.int32),
+            jnp.zeros((), bool),
+            None,
+            None,
+            x,
+            resid,
+            rtol,
+            rtol,
+            ok,
+        )
+        if step + 1 < iterations:
+            s = s_fn(x)
+    return fit
+
+
+# --- the mode ---------------------------------------------------------------------
+
+
+def _depends(fn, *args) -> bool:
+    """Whether any output of fn depends on its inputs (jaxpr data flow; conservative)."""
+    jaxpr = jax.make_jaxpr(fn)(*args).jaxpr
+    dep = set(jaxpr.invars)
+    for eqn in jaxpr.eqns:
+        if any(isinstance(v, jcore.Var) and v in dep for v in eqn.invars):
+            dep.update(v for v in eqn.outvars)
+    return any(isinstance(v, jcore.Var) and v in dep for v in jaxpr.outvars)
+
+
+def _removed_rows(sys: System, masks: np.ndarray) -> np.ndarray:
+    """[n_masks, k_max] rows each mask removes, padded with n_rows."""
+    rows = [np.flatnonzero(mask[sys.row_object]) for mask in masks]
+    k = max(1, max(len(r) for r in rows))
+    out = np.full((len(rows), k), sys.n_rows, dtype=np.int32)
+    for i, r in enumerate(rows):
+        out[i, : len(r)] = r
+    return out
+
+
+class GlobalParity(AbstractMode):
+    """The whole model as one least-squares constraint system and one χ² test.
+
+    iterations: Gauss–Newton steps for models whose rows are nonlinear (a linear model
+        needs one, and gets one). Suspensions are evaluated at the unsuspended
+        linearization (exact for linear models).
+    chunk: trials per kernel call (fixed shapes; compiled once per size).
+    """
+
+    iterations: int = eqx.field(static=True, default=4)
+    chunk: int = eqx.field(static=True, default=4096)
+    name: ClassVar[str] = "global"
+
+    def __check_init__(self):
+        if not isinstance(self.iterations, int) or self.iterations < 1:
+            raise ValueError(
+                f"GlobalParity: iterations must be an int >= 1; got {self.iterations!r}."
+            )
+        if not isinstance(self.chunk, int) or self.chunk < 1:
+            raise ValueError(f"GlobalParity: chunk must be an int >= 1; got {self.chunk!r}.")
+
+    def test_names(self, model):
+        return ("model",)
+
+    def max_dof(self, model):
+        return _system(model).n_rows
+
+    def row_names(self, model):
+        return _system(model).row_names
+
+    def validate(self, model, test):
+        if not isinstance(test, ChiSquare):
+            raise ValueError(
+                f"mode='global' runs the chi-square test of the whole model; got {test!r}. "
+                "Fixed-threshold tests compare values at one node: use mode='one_pass'."
+            )
+        _system(model)
+
+    # The work: host checks and routing, then the kernels.
+
+    def _prepare(self, model, readings, params):
+        sys = _system(model)
+        dtype = readings.dtype
+        eps = float(jnp.finfo(dtype).eps)
+        finite = np.asarray(jnp.all(jnp.isfinite(readings), axis=1))
+        ref = int(np.argmax(finite)) if finite.any() else 0
+        p_ref = jax.tree.map(lambda a: a[ref], params)
+        x_ref, J, s = _reference(model, readings[ref], p_ref)
+        J, s = np.asarray(J, np.float64), np.asarray(s, np.float64)
+        # J carries the rounding of the batch's dtype: rank decisions use its eps.
+        basis = _host_basis(J, s, eps)
+        if basis.rank == sys.n_rows or basis.b0.shape[1] + basis.exact_only == 0:
+            names = [model.node_names[i] for i in np.flatnonzero(~basis.observable)]
+            raise ValueError(
+                f"mode='global': the model has no redundancy ({sys.n_rows} rows, rank "
+                f"{basis.rank}): no reading can be checked against another, so nothing can be "
+                "detected. "
+                + (f"Unobservable nodes: {names}. " if names else "")
+                + "Add sensors, or relations that tie the sensed nodes together."
+            )
+        fields = tuple(sorted((k, tuple(sorted(v))) for k, v in params.items()))
+        linear = not _varies(model, fields, "jacobian")
+        fast = linear and basis.exact_only == 0
+        return sys, basis, fast, finite, eps, fields
+
+    def _run(self, model, readings, params, masks, table, place):
+        """(detection arrays, consistent [B, n_masks] or None)."""
+        sys, basis, fast, finite, eps, fields = self._prepare(model, readings, params)
+        n = readings.shape[0]
+        rows = None if masks is None else jnp.asarray(_removed_rows(sys, masks))
+        out = {}
+        todo = np.arange(n)
+        if fast:
+            b = cast(tuple(jnp.asarray(a) for a in basis[:4]), readings.dtype)
+            its = self.iterations if _varies(model, fields, "variance") else 1
+            idx = np.flatnonzero(finite)
+            ok = self._blocks(
+                _fast_kernel, idx, (model, b, its, eps), readings, params, rows, table, place, out
+            )
+            todo = np.concatenate([idx[~ok], np.flatnonzero(~finite)])
+        if todo.size:
+            # A linear model converges in one Gauss–Newton step.
+            its = self.iterations if not fast else 1
+            self._blocks(
+                _general_kernel,
+                np.sort(todo),
+                (model, its, eps),
+                readings,
+                params,
+                rows,
+                table,
+                place,
+                out,
+                general=True,
+            )
+        return out
+
+    def _blocks(
+        self, kernel, idx, static, readings, params, rows, table, place, out, general=False
+    ):
+        ok_all = np.ones(idx.size, bool)
+        if idx.size == 0:
+            return ok_all
+        size = min(self.chunk if not general else min(self.chunk, 256), padded_size(idx.size))
+        pos = 0
+        for block, take in blocks(idx, size):
+            sub = place(jax.tree.map(lambda a, take=take: a[take], (readings, params)))
+            res = kernel(*static, *sub, rows, table)
+            res = jax.tree.map(lambda a, k=block.size: np.asarray(a)[:k], res)
+            ok = res.pop("ok")
+            ok_all[pos : pos + block.size] = ok
+            for key, val in res.items():
+                if key not in out:
+                    out[key] = np.zeros((readings.shape[0], *val.shape[1:]), val.dtype)
+                out[key][block[ok]] = val[ok]
+            pos += block.size
+        return ok_all
+
+    def detect(self, model, readings, params, test, table, place) -> Detection:
+        out = self._run(model, readings, params, None, table, place)
+        nan = jnp.full((readings.shape[0], 1), jnp.nan, readings.dtype)
+        tests = NodeStats(
+            jnp.asarray(out["reject"])[:, None],
+            jnp.asarray(out["statistic"])[:, None],
+            jnp.asarray(out["dof"])[:, None],
+            jnp.asarray(out["threshold"])[:, None],
+            nan,
+            nan,
+        )
+        return Detection(tests, jnp.asarray(out["estimate"]), jnp.asarray(out["residual"]))
+
+    def isolate(self, model, readings, params, masks, test, table, *, chunk, place):
+        mode = self if chunk is None else eqx.tree_at(lambda m: m.chunk, self, int(chunk))
+        out = mode._run(model, readings, params, masks, table, place)
+        return out["consistent"]
+
+
+def _outputs(model, sys, fit, rows, table):
+    reject, d, dof, thr = _stats(fit, jnp.full((1,), sys.n_rows, jnp.int32), table)
+    res = {
+        "reject": reject,
+        "statistic": d,
+        "dof": dof,
+        "threshold": thr,
+        "estimate": fit.x,
+        "residual": fit.residual,
+        "ok": fit.ok,
+    }
+    if rows is not None:
+        rej = jax.vmap(lambda r: _stats(fit, r, table)[0])(rows)
+        res = {"consistent": ~rej, "ok": fit.ok}
+    return res
+
+
+@eqx.filter_jit
+def _general_kernel(model, iterations, eps, readings, params, rows, table):
+    model, params = cast(model, readings.dtype), cast(params, readings.dtype)
+    sys = _system(model)
+
+    def trial(z, p):
+        return _outputs(model, sys, _general(model, sys, z, p, iterations, eps), rows, table)
+
+    return jax.vmap(trial)(readings, params)
+
+
+@eqx.filter_jit
+def _fast_kernel(model, basis, iterations, eps, readings, params, rows, table):
+    model, params = cast(model, readings.dtype), cast(params, readings.dtype)
+    sys = _system(model)
+
+    def trial(z, p):
+        m = with_params(model, p)
+        x0 = _initial(m, sys, z)
+        r, s, _ = _rows(m, sys, x0, z)
+        fit = _fit_fast(basis, r, s, x0, lambda x: _rows(m, sys, x, z)[1], iterations, eps)
+        return _outputs(model, sys, fit, rows, table)
+
+    return jax.vmap(trial)(readings, params)
+
+
+@eqx.filter_jit
+def _reference(model, z, params):
+    model, params = cast(model, z.dtype), cast(params, z.dtype)
+    sys = _system(model)
+    m = with_params(model, params)
+    x = _initial(m, sys, z)
+    r, s, _ = _rows(m, sys, x, z)
+    return x, _jacobian(m, sys, x, z), s
+
+
+_VARIES: dict = {}  # id(model) -> (model, {(fields, what): bool}); the model kept alive
+
+
+def _varies(model, fields, what: str) -> bool:
+    """Whether the Jacobian (what="jacobian") or the row variances ("variance") depend
+    on x or on the per-trial parameter fields `fields` (jaxpr data flow; conservative)."""
+    held, known = _VARIES.get(id(model), (None, {}))
+    if held is not model:
+        if len(_VARIES) > 32:
+            _VARIES.clear()
+        known = {}
+        _VARIES[id(model)] = (model, known)
+    if (fields, what) not in known:
+        sys = _system(model)
+        index = {n: i for i, n in enumerate(model.component_names)}
+        leaves = {n: {f: getattr(model.components[index[n]], f) for f in fs} for n, fs in fields}
+        x, z = jnp.zeros((model.n_nodes,)), jnp.zeros((model.n_sensors,))
+        if what == "jacobian":
+            fn = lambda x, p: _jacobian(with_params(model, p), sys, x, z)  # noqa: E731
+        else:
+            fn = lambda x, p: _rows(with_params(model, p), sys, x, z)[1]  # noqa: E731
+        known[(fields, what)] = _depends(fn, x, leaves)
+    return known[(fields, what)]

@@ -1,0 +1,259 @@
+"""The one-pass mode: the thesis's node-by-node propagation (DESIGN.md, "Semantics").
+
+`propagate` and `check` handle one trial under one suspension mask. Detection is one
+jitted call over the batch (the lane-layout kernel of `scs_jax.lanes` for large
+batches, same decisions). Isolation runs the detected trials in fixed blocks, either
+vmapped over masks and trials here ("vmap"), or with `scs_jax.planned`, which
+recomputes only what each suspension changes; `method="auto"` picks per call.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from .. import lanes
+from ..consistency import AbstractConsistencyTest
+from ..messages import cast, relation_output, select, with_fields
+from ..model import CompiledModel
+from ..parity import node_wls
+from ..planned import best_schedule
+from ..planned import isolate as _isolate_planned
+from ._base import AbstractMode, Detection, NodeStats
+
+__all__ = ["OnePass", "Values", "check", "propagate"]
+
+
+class Values(NamedTuple):
+    """Every value in the model for one trial and mask, by value id [n_sensors + n_relations]:
+    sensors first, then relation messages in declaration order."""
+
+    mean: Array
+    variance: Array
+    valid: Array
+
+
+def _messages(model, specs, s_val, s_var, s_ok, comp_off, mean, var, ok) -> None:
+    """Relation messages of `specs` (schedule order) into the dicts mean/var/ok by id."""
+    rels = [c.relations() for c in model.components]
+
+    def sensor(i):
+        return s_val[i], s_var[i], s_ok[i]
+
+    def message(j):
+        return mean[j], var[j], ok[j]
+
+    for spec in specs:
+        picked = [select(src, sensor, message, s_var.dtype) for src in spec.sources]
+        x = jnp.stack([p[0] for p in picked])
+        v = jnp.stack([p[1] for p in picked])
+        avail = ~comp_off[spec.component] & jnp.all(jnp.stack([p[2] for p in picked]))
+        m, q = relation_output(rels[spec.component][spec.local], x, v)
+        mean[spec.id] = jnp.where(avail, m, 0.0)
+        var[spec.id] = jnp.where(avail, q, 1.0)
+        ok[spec.id] = avail
+
+
+def _sensors(model, readings, sens_off):
+    s_ok = jnp.isfinite(readings) & ~sens_off
+    return jnp.where(s_ok, readings, 0.0), model.sensor_sigma**2, s_ok
+
+
+def propagate(model: CompiledModel, readings: Array, suspended: Array) -> Values:
+    """One pass of messages in schedule order.
+
+    Args:
+        readings: [n_sensors]; NaN = missing.
+        suspended: [n_objects] bool (components, then sensors).
+    """
+    n_comp = len(model.components)
+    s_val, s_var, s_ok = _sensors(model, readings, suspended[n_comp:])
+    mean, var, ok = {}, {}, {}
+    _messages(model, model.relations, s_val, s_var, s_ok, suspended[:n_comp], mean, var, ok)
+    ids = range(len(model.relations))
+    return Values(
+        jnp.concatenate([s_val, jnp.stack([mean[k] for k in ids])]),
+        jnp.concatenate([s_var, jnp.stack([var[k] for k in ids])]),
+        jnp.concatenate([s_ok, jnp.stack([ok[k] for k in ids])]),
+    )
+
+
+def _slot_table(model: CompiledModel) -> np.ndarray:
+    """[n_nodes, max_values] value ids, padded with an always-invalid id."""
+    pad = model.n_sensors + len(model.relations)
+    width = max(len(s) for s in model.slots)
+    return np.array([list(s) + [pad] * (width - len(s)) for s in model.slots], dtype=np.int32)
+
+
+def check(
+    model: CompiledModel, values: Values, test: AbstractConsistencyTest, table: Array
+) -> NodeStats:
+    """Test every node with ≥ 2 values (NodeStats, [n_nodes] each)."""
+    idx = _slot_table(model)
+    pad = lambda a, fill: jnp.concatenate([a, jnp.full((1,), fill, a.dtype)])  # noqa: E731
+    z, s2, ok = (
+        pad(values.mean, 0)[idx],
+        pad(values.variance, 1)[idx],
+        pad(values.valid, False)[idx],
+    )
+    return _check_values(z, s2, ok, test, table, np.arange(model.n_nodes))
+
+
+def _check_values(z, s2, ok, test, table, nodes) -> NodeStats:
+    """Node tests from [n, width] values, variances and validity of the nodes `nodes`."""
+    stat, dof = jax.vmap(test.statistic)(z, s2, ok)
+    thr = table[jnp.clip(dof - 1, 0, table.shape[0] - 1), nodes]
+    fit = jax.vmap(node_wls)(z, s2, ok)
+    return NodeStats((dof >= 1) & (stat > thr), stat, dof, thr, fit.estimate, fit.variance)
+
+
+def with_params(model: CompiledModel, params):
+    """The model with per-trial component fields {component: {field: value}} applied."""
+    comps = list(model.components)
+    for name, fields in params.items():
+        i = model.component_names.index(name)
+        comps[i] = with_fields(comps[i], fields)
+    return eqx.tree_at(lambda m: m.components, model, tuple(comps))
+
+
+def _run(model, z, params, suspended, test, table) -> NodeStats:
+    m = with_params(model, params)
+    return check(m, propagate(m, z, suspended), test, table)
+
+
+@eqx.filter_jit
+def _detect(model, readings, params, test, table) -> NodeStats:
+    """NodeStats [batch, n_nodes] with nothing suspended."""
+    model, params = cast(model, readings.dtype), cast(params, readings.dtype)
+    none = jnp.zeros((model.n_objects,), bool)
+    return jax.vmap(lambda z, p: _run(model, z, p, none, test, table))(readings, params)
+
+
+@eqx.filter_jit
+def _isolate(model, readings, params, masks, test, table, chunk=None) -> Array:
+    """[batch, n_masks] bool: every node consistent under that mask.
+
+    `chunk` trials at a time (lax.map) keeps the [chunk, n_masks] intermediates in cache.
+    """
+    model, params = cast(model, readings.dtype), cast(params, readings.dtype)
+
+    def trial(zp):
+        z, p = zp
+        reject = jax.vmap(lambda s: _run(model, z, p, s, test, table).reject)(masks)
+        return ~jnp.any(reject, axis=-1)
+
+    return jax.lax.map(trial, (readings, params), batch_size=chunk)
+
+
+def padded_size(n: int) -> int:
+    """Batch sizes are rounded up (powers of two to 4096, then multiples of 4096) so
+    that calls with nearby batch sizes share one compiled kernel."""
+    return max(1, 1 << (n - 1).bit_length()) if n <= 4096 else -(-n // 4096) * 4096
+
+
+def _detect_padded(model, readings, params, test, table, place) -> NodeStats:
+    n = readings.shape[0]
+    take = np.minimum(np.arange(padded_size(n)), n - 1)
+    sub = (
+        jax.tree.map(lambda a: a[take], (readings, params))
+        if take.size != n
+        else (readings, params)
+    )
+    if take.size >= _LANES_MIN_TRIALS:
+        nodes = NodeStats(*lanes.detect(model, *place(sub), test, table))
+    else:
+        nodes = _detect(model, *place(sub), test, table)
+    return jax.tree.map(lambda a: a[:n], nodes) if take.size != n else nodes
+
+
+def blocks(rows: np.ndarray, size: int):
+    """Fixed blocks of `size` row indices (the last one padded by repetition), so a
+    kernel compiles once per model and candidate set, whatever the detections."""
+    for start in range(0, rows.size, size):
+        block = rows[start : start + size]
+        yield block, np.concatenate([block, np.full(size - block.size, block[-1])])
+
+
+class OnePass(AbstractMode):
+    """The thesis's one-pass node propagation (sensor preference, no value back into its
+    source, lowest variance, one test per node). The default mode.
+
+    method: "planned" (`scs_jax.planned`) recomputes, per candidate, only the relations
+        and nodes its suspension can change, and builds pairs of objects from their
+        singles (exact; fastest to run, slower to compile); "vmap" evaluates the whole
+        model under every mask with `vmap`; "auto" plans when at least 4096 trials are
+        isolated in the call and the planned kernel is small enough to compile quickly
+        (`Schedule.units` <= 2500). All give the same diagnoses.
+    """
+
+    method: str = eqx.field(static=True, default="auto")
+    name: ClassVar[str] = "one_pass"
+
+    def __check_init__(self):
+        if self.method not in ("auto", "planned", "vmap"):
+            raise ValueError(f"method must be 'auto', 'planned' or 'vmap'; got {self.method!r}.")
+
+    def test_names(self, model):
+        return model.node_names
+
+    def max_dof(self, model):
+        return model.max_dof
+
+    def row_names(self, model):
+        return None
+
+    def validate(self, model, test):
+        if model.loop is not None:
+            raise ValueError(model.loop)
+
+    def detect(self, model, readings, params, test, table, place) -> Detection:
+        nodes = _detect_padded(model, readings, params, test, table, place)
+        return Detection(nodes, nodes.estimate, None)
+
+    def isolate(self, model, readings, params, masks, test, table, *, chunk, place):
+        n = readings.shape[0]
+        consistent = np.zeros((n, masks.shape[0]), dtype=bool)
+        everything = np.arange(n)
+        parts = [(everything, None)]
+        if self.method != "vmap" and n:
+            # Trials whose readings are all finite may use the planned kernel's smaller
+            # closures (`planned.plan(complete=True)`); the others need the general ones.
+            complete, general = best_schedule(model, masks)
+            parts = [(everything, general)]
+            if complete is not general:
+                finite = np.asarray(jnp.all(jnp.isfinite(readings), axis=1))
+                parts = [(everything[finite], complete), (everything[~finite], general)]
+        for rows, sched in parts:
+            # The planned kernel runs 100x faster or more, but takes longer to compile.
+            planned = sched is not None and (
+                self.method == "planned"
+                or (rows.size >= _PLANNED_MIN_TRIALS and sched.units <= _PLANNED_MAX_UNITS)
+            )
+            size = _CHUNK["planned" if planned else "vmap"] if chunk is None else int(chunk)
+            if planned:
+
+                def kernel(r, q, sched=sched):
+                    return _isolate_planned(model, r, q, sched, test, table)
+            else:
+                jmasks = jnp.asarray(masks)
+
+                def kernel(r, q, jmasks=jmasks, size=size):
+                    return _isolate(model, r, q, jmasks, test, table, size)
+
+            for block, take in blocks(rows, size):
+                sub = place(jax.tree.map(lambda a, take=take: a[take], (readings, params)))
+                consistent[block] = np.asarray(kernel(*sub))[: block.size]
+        return consistent
+
+
+_LANES_MIN_TRIALS = 1024  # from here the lane-layout detection's runtime beats its compile
+_PLANNED_MIN_TRIALS = 4096  # trials to isolate in one call: below, compile time dominates
+# Above this unrolled size (spacecraft: 408 for singles + groups, 2058 with pairs) the
+# planned kernel's compile takes minutes and GBs; "vmap" compiles in seconds.
+_PLANNED_MAX_UNITS = 2500
+_CHUNK = {"vmap": 256, "planned": 4096}
