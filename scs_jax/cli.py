@@ -12,22 +12,61 @@ import json
 import sys
 from pathlib import Path
 
-# STUDY -> (module, function); each returns (json dict, printed text) and writes DIR/STUDY.json.
+# STUDY -> (module, function, what it is); each function returns (json dict, printed
+# text) and writes DIR/STUDY.json. The descriptions are `scs-jax reproduce --help`'s.
 STUDIES = {
-    "fig11": ("scs_jax.reproduce", "fig11"),
-    "fig13": ("scs_jax.reproduce", "fig13"),
-    "fig20": ("scs_jax.apps.spacecraft.study_detection", "fig20"),
-    "fig21": ("scs_jax.apps.spacecraft.study_detection", "fig21"),
-    "fig22": ("scs_jax.apps.spacecraft.study_isolation", "fig22"),
-    "fig24": ("scs_jax.apps.spacecraft.study_isolation", "fig24"),
-    "fig27": ("scs_jax.apps.spacecraft.study_isolation", "fig27"),
-    "noise_free": ("scs_jax.apps.spacecraft.study_detection", "noise_free"),
+    "fig11": (
+        "scs_jax.reproduce",
+        "fig11",
+        "Figs. 11-12, §3.3.2: one node, 3 values, SCS vs FT as one degrades",
+    ),
+    "fig13": (
+        "scs_jax.reproduce",
+        "fig13",
+        "Fig. 13, §3.3.2: one node, 2 values, where SCS and FT coincide",
+    ),
+    "fig20": (
+        "scs_jax.apps.spacecraft.study_detection",
+        "fig20",
+        "Fig. 20, §4.4.1: spacecraft system P(FA) vs node P(FA)",
+    ),
+    "fig21": (
+        "scs_jax.apps.spacecraft.study_detection",
+        "fig21",
+        "Fig. 21, §4.4.2: thruster 5 off, suspects vs temperature SNR",
+    ),
+    "fig22": (
+        "scs_jax.apps.spacecraft.study_isolation",
+        "fig22",
+        "Figs. 22-23: accelerometer bias ROC, MIMU vs LN200",
+    ),
+    "fig24": (
+        "scs_jax.apps.spacecraft.study_isolation",
+        "fig24",
+        "Figs. 24-25: the Fig. 22 fault at thrust/env. noise 100 and 10",
+    ),
+    "fig27": (
+        "scs_jax.apps.spacecraft.study_isolation",
+        "fig27",
+        "Figs. 26-28, §4.4.4: redundant accelerometers, SCS vs tuned FT",
+    ),
+    "noise_free": (
+        "scs_jax.apps.spacecraft.study_detection",
+        "noise_free",
+        "§4.4: every single fault at tiny noise, its suspect set",
+    ),
 }
 
 
 def _study(name: str):
-    module, fn = STUDIES[name]
+    module, fn, _ = STUDIES[name]
     return getattr(importlib.import_module(module), fn)
+
+
+def _studies_help() -> str:
+    width = max(map(len, STUDIES))
+    lines = [f"  {name:<{width}}  {what}" for name, (_, _, what) in STUDIES.items()]
+    return "\n".join(["studies:", *lines, f"  {'all':<{width}}  every study above, in order"])
 
 
 def main(argv=None) -> int:
@@ -40,11 +79,18 @@ def main(argv=None) -> int:
     d.add_argument("--pfa", type=float, default=0.003)
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--out", default="results")
-    r = sub.add_parser("reproduce", help="reproduce a thesis figure")
-    r.add_argument("study", choices=[*STUDIES, "all"])
+    r = sub.add_parser(
+        "reproduce",
+        help="reproduce a thesis figure",
+        description="Reproduce a thesis study; writes DIR/STUDY.json beside the thesis's "
+        "numbers (RESULTS.md).",
+        epilog=_studies_help(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    r.add_argument("study", choices=[*STUDIES, "all"], metavar="STUDY", help="see below")
     r.add_argument("--trials", type=int, default=None, help="trials per point")
-    r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--out", default="results")
+    r.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
+    r.add_argument("--out", default="results", help="output directory (default results)")
     r.add_argument("--quick", action="store_true", help="small trial counts (CI)")
     args = parser.parse_args(argv)
     if getattr(args, "trials", None) is not None and args.trials < 1:
