@@ -28,9 +28,11 @@ from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
+from jax.typing import ArrayLike
 
 __all__ = ["AbstractComponent", "Adder", "Function", "Gain", "Linear", "Relation"]
 
@@ -77,10 +79,12 @@ def _check_q(q: float, owner: str) -> None:
 
 
 class Gain(AbstractComponent):
-    """y = k x, and the reverse x = y / k when k != 0.
+    """y = k x, and the reverse x = y / k when k != 0 and `reverse` (the default).
 
     Q: `q` on the forward relation; the reverse carries q / k² (the same noise seen
-    from the output side).
+    from the output side). `reverse=False` keeps only the forward relation, so no value
+    flows from the output node back to the input (e.g. a command that the plant's
+    response must not be checked against).
     """
 
     name: str = eqx.field(static=True)
@@ -88,9 +92,11 @@ class Gain(AbstractComponent):
     outputs: tuple[str, ...] = eqx.field(static=True)
     k: Array | float
     q: Array | float = 0.0
-    reversible: bool = eqx.field(static=True, default=True)
+    reverse: bool = eqx.field(static=True, default=True)
 
-    def __init__(self, name: str, input: str, output: str, k: float, q: float = 0.0):
+    def __init__(
+        self, name: str, input: str, output: str, k: float, q: float = 0.0, *, reverse: bool = True
+    ):
         self.name = name
         self.inputs = _nodes(input, "input", name)
         self.outputs = _nodes(output, "output", name)
@@ -100,12 +106,12 @@ class Gain(AbstractComponent):
             raise ValueError(f"Gain {name!r}: k must be finite; got {k!r}.")
         _check_q(q, name)
         self.k, self.q = k, q
-        self.reversible = bool(k != 0)
+        self.reverse = bool(reverse) and bool(k != 0)
 
     def relations(self) -> tuple[Relation, ...]:
         (x,), (y,) = self.inputs, self.outputs
         fwd = Relation((x,), y, lambda u: self.k * u, self.q)
-        if not self.reversible:
+        if not self.reverse:
             return (fwd,)
         return fwd, Relation((y,), x, lambda v: v / self.k, self.q / self.k**2)
 
@@ -115,7 +121,7 @@ class Linear(AbstractComponent):
 
     The reverse x_j = (y_i − b_i − Σ_{k≠j} A[i, k] x_k) / A[i, j] reads output i and the
     other inputs that row i involves. `q[i]` is output i's process noise; its reverse
-    carries q[i] / A[i, j]².
+    carries q[i] / A[i, j]². `reverse=False` keeps only the forward relations.
 
     Shapes: A [n_out, n_in], b [n_out], q [n_out].
     """
@@ -129,7 +135,17 @@ class Linear(AbstractComponent):
     pattern: tuple[tuple[bool, ...], ...] = eqx.field(static=True)
     reverse: bool = eqx.field(static=True)
 
-    def __init__(self, name, inputs, outputs, A, b=None, q=0.0, *, reverse: bool = True):
+    def __init__(
+        self,
+        name: str,
+        inputs: Sequence[str],
+        outputs: Sequence[str],
+        A: ArrayLike,
+        b: ArrayLike | None = None,
+        q: ArrayLike = 0.0,
+        *,
+        reverse: bool = True,
+    ):
         self.name = name
         self.inputs = _nodes(inputs, "inputs", name)
         self.outputs = _nodes(outputs, "outputs", name)
@@ -179,12 +195,17 @@ class Linear(AbstractComponent):
         return tuple(rels)
 
 
-def Adder(name: str, inputs: Sequence[str], output: str, q: float = 0.0) -> Linear:
-    """y = Σ x_i, with every reverse x_j = y − Σ_{i≠j} x_i (thesis Fig. 3)."""
+def Adder(
+    name: str, inputs: Sequence[str], output: str, q: float = 0.0, *, reverse: bool = True
+) -> Linear:
+    """y = Σ x_i, with every reverse x_j = y − Σ_{i≠j} x_i (thesis Fig. 3).
+
+    `reverse=False` keeps only the forward sum. Returns a `Linear` with A = [1 … 1].
+    """
     inputs = _nodes(inputs, "inputs", name)
     if len(inputs) < 2:
         raise ValueError(f"Adder {name!r} needs at least two input nodes; got {inputs!r}.")
-    return Linear(name, inputs, (output,), np.ones((1, len(inputs))), q=q)
+    return Linear(name, inputs, (output,), np.ones((1, len(inputs))), q=q, reverse=reverse)
 
 
 class Function(AbstractComponent):
@@ -203,7 +224,15 @@ class Function(AbstractComponent):
     q: tuple = eqx.field(static=True)
     reverse: tuple[Relation, ...] = eqx.field(static=True)
 
-    def __init__(self, name, inputs, outputs, fn, q=0.0, reverse: Sequence[Relation] = ()):
+    def __init__(
+        self,
+        name: str,
+        inputs: str | Sequence[str],
+        outputs: str | Sequence[str],
+        fn: Callable[..., Array | tuple[Array, ...]],
+        q: float | Callable[..., Array] | Sequence[float | Callable[..., Array]] = 0.0,
+        reverse: Sequence[Relation] = (),
+    ):
         self.name = name
         self.inputs = _nodes(inputs, "inputs", name)
         self.outputs = _nodes(outputs, "outputs", name)
@@ -238,3 +267,39 @@ class Function(AbstractComponent):
                 for i, y in enumerate(self.outputs)
             )
         return fwd + self.reverse
+
+
+# What a user's relation did wrong when tracing it failed, by JAX's error class. The
+# engine traces every relation (jit, vmap, jacfwd), so its inputs are tracers, not numbers.
+_TRACE_HINTS = (
+    (
+        jax.errors.TracerArrayConversionError,
+        "it called NumPy on a traced value: use jax.numpy (jnp) inside relation functions "
+        "(jnp.sin, not np.sin), since the engine traces them under jit, vmap and jacfwd.",
+    ),
+    (
+        jax.errors.TracerBoolConversionError,
+        "it branched with a Python `if` (or `and`/`or`/`not`) on a traced value: use "
+        "jnp.where(condition, value_if_true, value_if_false), which keeps both branches "
+        "traceable.",
+    ),
+    (
+        jax.errors.ConcretizationTypeError,
+        "it turned a traced value into a Python number (float(), int(), or the math "
+        "module): use jax.numpy (jnp) functions on the value itself.",
+    ),
+)
+
+
+def explain_trace_error(exc: BaseException) -> str:
+    """What to fix in a relation function whose tracing raised `exc`, then JAX's message.
+
+    The engine traces relation functions with abstract scalars (first at `Model.build`,
+    which puts this text in its ValueError), so code that needs a concrete number fails
+    there. For JAX's tracer errors this names the usual cause and its fix; any other
+    exception's message is returned unchanged.
+    """
+    for kind, hint in _TRACE_HINTS:
+        if isinstance(exc, kind):
+            return f"{hint} JAX said: {exc}"
+    return str(exc)
