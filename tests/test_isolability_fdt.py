@@ -7,12 +7,18 @@ removed): the same reading as `scs_jax.isolability`'s matrix[i, j] = "candidate 
 suspect when object i is faulty". Each FDT equation carries one fault, named
 "f" + the scs object it belongs to, so the matrices compare entry by entry.
 
-Both systems are linear with nonzero coefficients of fixed sign along every path
-(resistances > 0, unit tank balances), so no cancellation can make a structurally
-full-rank block singular: the numbers (scs, global parity at vanishing noise) must
-give exactly the structural matrix, and they are asserted equal.
+Both systems are linear, and a linear model's isolability under exact arithmetic equals
+its structural isolability unless some structurally nonsingular block of the
+constraint Jacobian is numerically singular (parallel thrust directions, a balanced
+bridge). `_rank_isolability` below checks that these two systems have no such block,
+with an independent rank computation on the jacfwd linearization of the forward
+relations; so `scs_jax.isolability` (global parity at vanishing noise) must return
+exactly FDT's matrix, and is asserted to.
 """
 
+import inspect
+
+import jax
 import numpy as np
 import pytest
 from scipy import stats
@@ -198,6 +204,67 @@ def _build_or_skip(build):
         raise
 
 
+def _rank_isolability(model, x):
+    """matrix[i, j]: with object j's rows dropped, object i's bias directions lie in the
+    range of the linearized constraint matrix (no residual sees them).
+
+    Rows: each forward relation (target − f(sources), jacfwd at node values `x`) and
+    each sensor (reading − node). Object i's fault directions: unit vectors on its rows.
+    """
+    nodes, rows, owner = model.node_names, [], []
+    for ci, comp in enumerate(model.components):
+        for rel in comp.relations():
+            if rel.target not in comp.outputs:
+                continue
+            src = [nodes.index(s) for s in rel.sources]
+            grad = jax.jacfwd(rel.fn, argnums=tuple(range(len(src))))(*(x[i] for i in src))
+            row = np.zeros(len(nodes))
+            row[nodes.index(rel.target)] = 1.0
+            for i, g in zip(src, grad, strict=True):
+                row[i] -= float(g)
+            rows.append(row)
+            owner.append(ci)
+    for si, node in enumerate(model.sensor_node):
+        rows.append(np.eye(len(nodes))[node])
+        owner.append(len(model.components) + si)
+    h, owner = np.array(rows), np.array(owner)
+    n = model.n_objects
+    out = np.zeros((n, n), dtype=bool)
+    for i in range(n):
+        for j in range(n):
+            keep = owner != j
+            f = np.eye(len(rows))[keep][:, owner == i]
+            rank = np.linalg.matrix_rank(h[keep])
+            out[i, j] = np.linalg.matrix_rank(np.hstack([h[keep], f])) == rank
+    return out
+
+
+def _tank_nodes():
+    p1, q = three_tank_nominal()[:2]
+    return np.array([p1, p1 - q, p1 - 2 * q, q, q, q, q])  # p1 p2 p3 q0..q3, Rv = 1
+
+
+def _bus_nodes():
+    v, i_src, i_1 = power_bus_nominal()
+    return np.array([v, i_src, i_1, v / 5.6, v / 14.0])
+
+
+@pytest.mark.parametrize(
+    "build, nodes, fdt_model, names",
+    [
+        (three_tank_model, _tank_nodes, _fdt_three_tank, TANK_OBJECTS),
+        (power_bus_model, _bus_nodes, _fdt_power_bus, BUS_OBJECTS),
+    ],
+    ids=["three_tank", "power_bus"],
+)
+def test_rank_isolability_equals_structural(build, nodes, fdt_model, names):
+    model = build(cut=True)
+    assert model.object_names == names
+    np.testing.assert_array_equal(
+        _rank_isolability(model, nodes()), _fdt_matrix(fdt_model(), names)
+    )
+
+
 @pytest.mark.parametrize("cut", [True, False], ids=["cut", "loopy"])
 @pytest.mark.parametrize(
     "system",
@@ -273,3 +340,25 @@ def test_one_pass_cut_three_tank_false_alarms(pfa):
         _, lo, hi = wilson(int(reject[:, model.node_index(node)].sum()), n, level=0.999)
         assert lo <= rate <= hi, (node, lo, rate, hi)
     assert expected > 3.5 * pfa
+
+
+def _global_mode_or_skip():
+    if "mode" not in inspect.signature(scs.diagnose).parameters:
+        pytest.skip("global mode not landed")
+
+
+def test_global_mode_three_tank_false_alarms():
+    """One χ² over the whole (loopy) model counts y2 once: nominal P(FA) = pfa."""
+    _global_mode_or_skip()
+    model = _build_or_skip(three_tank_model)
+    n, pfa = 20_000, 0.01
+    z = three_tank_readings(np.random.default_rng(2), n)
+    detected = np.asarray(scs.diagnose(model, z, pfa=pfa, mode="global").detected)
+    _, lo, hi = wilson(int(detected.sum()), n, level=0.999)
+    assert lo <= pfa <= hi, (lo, hi)
+
+
+def test_one_pass_refuses_loopy_model():
+    model = _build_or_skip(three_tank_model)
+    with pytest.raises(ValueError, match="(?i)loop"):
+        scs.diagnose(model, three_tank_nominal()[None], pfa=0.01)

@@ -1,7 +1,8 @@
-"""The three-tank system of faultdiagnosistoolbox (`Models/ThreeTank_model_sym.py`), steady.
+"""The three-tank system of faultdiagnosistoolbox, at steady state.
 
 Three tanks in series, filled by a pump flow q0 into tank 1; valve i drains tank i
-into tank i + 1 (valve 3 to the outside). FDT's model (pressures p, flows q):
+into tank i + 1 (valve 3 to the outside). FDT's model, `Models/ThreeTank_model_sym.py`
+(pressures p, flows q):
 
     V1:  q1 = (p1 − p2) / Rv1 + fV1          T1:  dp1 = (q0 − q1) / CT1 + fT1
     V2:  q2 = (p2 − p3) / Rv2 + fV2          T2:  dp2 = (q1 − q2) / CT2 + fT2
