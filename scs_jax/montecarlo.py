@@ -9,17 +9,25 @@ depends on its key alone, so a run in chunks equals one unchunked run bit for bi
 memory stays bounded (one chunk of readings and diagnoses at a time).
 
 Sweeps write one JSON line per finished point and skip finished points when rerun, so
-an interrupted sweep resumes without redoing or losing work.
+an interrupted sweep resumes without redoing or losing work: killed at any byte, it
+keeps every finished point, and processes sharing a file write each point once.
+
+Bad options raise `TypeError` / `ValueError` naming the argument before any work, and
+the sampler's output is checked before it is diagnosed (see docs/bad_input.md).
 """
 
 from __future__ import annotations
 
+import errno
+import hashlib
+import inspect
 import json
 import math
 import os
 import sys
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+import warnings
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -29,6 +37,11 @@ import numpy as np
 from .engine import Diagnosis, diagnose
 from .model import CompiledModel
 from .suspensions import candidate_masks
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: sweeps take no lock
+    fcntl = None
 
 __all__ = ["Tally", "Trials", "metrics", "run", "sweep", "tally", "wilson"]
 
@@ -159,9 +172,108 @@ class Progress:
             self.stream.flush()
 
 
+_SEED_RANGE = (-(2**63), 2**63)  # what `jax.random.PRNGKey` accepts
+
+
+def _count(name: str, value: Any, minimum: int) -> int:
+    """`value` as an int >= `minimum` (Python or NumPy integer, not bool), else raise."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+        raise TypeError(f"{name} must be an integer; got {value!r} ({type(value).__name__}).")
+    if value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}; got {value!r}.")
+    return int(value)
+
+
+def _seed(seed: Any) -> int:
+    lo, hi = _SEED_RANGE
+    if isinstance(seed, bool | np.bool_) or not isinstance(seed, int | np.integer):
+        raise TypeError(f"seed must be an integer; got {seed!r} ({type(seed).__name__}).")
+    if not lo <= seed < hi:
+        raise ValueError(f"seed must lie in [-2**63, 2**63); got {seed!r}.")
+    return int(seed)
+
+
+def _check_candidates(candidates: Any) -> None:
+    """Types only (names are checked by `candidate_masks`)."""
+    if isinstance(candidates, str):
+        return
+    ok = isinstance(candidates, Sequence) and all(
+        isinstance(c, str) or (isinstance(c, Sequence) and c and all(isinstance(n, str) for n in c))
+        for c in candidates
+    )
+    if not ok:
+        raise TypeError(
+            "candidates must be 'singles', 'pairs', or a list whose entries are names or "
+            f"tuples of names; got {candidates!r}."
+        )
+
+
 def trial_keys(seed: int, n_trials: int) -> jax.Array:
     """The keys of trials 0..n−1 of a run with `seed`: split(PRNGKey(seed), n)."""
     return jax.random.split(jax.random.PRNGKey(seed), n_trials)
+
+
+def _check_trials(trials: Any, size: int, model: CompiledModel) -> None:
+    """Raise, naming the sampler's output, unless `trials` is a Trials of `size` trials:
+    readings [size, n_sensors] float, faulty [size, n_objects] of 0/1 (bool)."""
+    if not isinstance(trials, Trials):
+        raise TypeError(
+            "the sampler must return Trials(readings, faulty, params); "
+            f"got {type(trials).__name__}."
+        )
+    want = (size, model.n_sensors)
+    shape = np.shape(trials.readings)
+    if shape != want:
+        raise ValueError(
+            f"the sampler's Trials.readings has shape {shape}; expected {want}: one row per "
+            f"key it was given, one column per sensor of the model ({model.n_sensors})."
+        )
+    r = trials.readings
+    dtype = r.dtype if isinstance(r, np.ndarray | jax.Array) else np.asarray(r).dtype
+    if not np.issubdtype(dtype, np.floating):
+        raise TypeError(
+            f"the sampler's Trials.readings must be floating point (NaN = missing); got {dtype}."
+        )
+    faulty = np.asarray(trials.faulty)
+    want = (size, model.n_objects)
+    if faulty.shape != want:
+        raise ValueError(
+            f"the sampler's Trials.faulty has shape {faulty.shape}; expected {want}: one row "
+            f"per trial, one column per object of the model (components then sensors, "
+            f"{model.n_objects})."
+        )
+    if faulty.dtype != bool and not (
+        faulty.dtype.kind in "iuf" and np.all((faulty == 0) | (faulty == 1))
+    ):
+        raise ValueError(
+            "the sampler's Trials.faulty must be booleans (or 0/1): which objects are faulty; "
+            f"got dtype {faulty.dtype}."
+        )
+
+
+def _chunks(
+    model: CompiledModel,
+    sampler: Callable[[jax.Array, np.ndarray], Trials],
+    n_trials: int,
+    seed: int,
+    chunk_size: int,
+) -> Iterator[tuple[int, int, Trials]]:
+    """(start, n, trials) over fixed-shape chunks of sampled, checked trials.
+
+    The last chunk is padded (repeating its last trial) so every chunk has one shape and
+    compiles once; only its first n rows are trials to count.
+    """
+    keys = trial_keys(seed, n_trials)
+    size = min(chunk_size, n_trials)
+    for start in range(0, n_trials, chunk_size):
+        n = min(chunk_size, n_trials - start)
+        index = np.minimum(np.arange(start, start + size), start + n - 1)
+        trials = sampler(keys[index], index)
+        _check_trials(trials, size, model)
+        yield start, n, trials
+
+
+_RUN_OWNS = ("readings", "params", "candidates")  # diagnose arguments run() sets itself
 
 
 def run(
@@ -178,25 +290,38 @@ def run(
     """Diagnose `n_trials` sampled trials in chunks and count them.
 
     Args:
-        sampler: `sampler(keys [n], index [n]) -> Trials`.
-        chunk_size: trials per chunk (memory bound). Results do not depend on it.
+        sampler: `sampler(keys [n], index [n]) -> Trials`. Its output is checked
+            (readings [n, n_sensors] float, faulty [n, n_objects] bool) before diagnosis.
+        n_trials: an integer >= 0 (Python or NumPy).
+        seed: an integer in [-2**63, 2**63).
+        chunk_size: trials per chunk (memory bound), an integer >= 1. Results do not
+            depend on it.
         diagnose_kwargs: passed to `diagnose` (pfa=…, test=…, …).
+
+    Options are checked before any trial is sampled; a bad one raises `TypeError` or
+    `ValueError` naming it.
     """
-    if n_trials < 0 or chunk_size < 1:
-        raise ValueError(
-            f"n_trials must be >= 0 and chunk_size >= 1; got {n_trials}, {chunk_size}."
+    if not isinstance(model, CompiledModel):
+        raise TypeError(f"model must be a built model (Model.build()); got {type(model).__name__}.")
+    if not callable(sampler):
+        raise TypeError(f"sampler must be callable(keys, index) -> Trials; got {sampler!r}.")
+    n_trials = _count("n_trials", n_trials, 0)
+    chunk_size = _count("chunk_size", chunk_size, 1)
+    seed = _seed(seed)
+    if not isinstance(progress, bool):
+        raise TypeError(f"progress must be True or False; got {progress!r}.")
+    _check_candidates(candidates)
+    known = set(inspect.signature(diagnose).parameters) - {"model", *_RUN_OWNS}
+    unknown = sorted(set(diagnose_kwargs) - known)
+    if unknown:
+        raise TypeError(
+            f"run got unknown option(s) {unknown}: besides its own (seed, chunk_size, "
+            f"progress, candidates) it passes only diagnose's {sorted(known)}."
         )
-    keys = trial_keys(seed, n_trials)
     _, masks = candidate_masks(model, candidates)
     total = Tally()
     bar = Progress(n_trials, "trials", progress)
-    size = min(chunk_size, n_trials)
-    for start in range(0, n_trials, chunk_size):
-        n = min(chunk_size, n_trials - start)
-        # The last chunk is padded (repeating its last trial) so every chunk has one
-        # shape and compiles once; padded rows are not counted.
-        index = np.minimum(np.arange(start, start + size), start + n - 1)
-        trials = sampler(keys[index], index)
+    for _, n, trials in _chunks(model, sampler, n_trials, seed, chunk_size):
         diag = diagnose(
             model, trials.readings, params=trials.params, candidates=candidates, **diagnose_kwargs
         )
@@ -206,8 +331,218 @@ def run(
     return total
 
 
-def _key(point: Mapping) -> str:
-    return json.dumps(point, sort_keys=True, default=float)
+# ------------------------------------------------------------------------------ sweeps
+
+
+def _jsonable(x: Any, where: str) -> Any:
+    """`x` as plain JSON values: NumPy / JAX scalars and arrays become Python numbers and
+    lists, tuples become lists. Raises TypeError naming `where` for anything else."""
+    if x is None or isinstance(x, bool | str):
+        return x
+    if isinstance(x, np.bool_):
+        return bool(x)
+    if isinstance(x, int | np.integer):
+        return int(x)
+    if isinstance(x, float | np.floating):
+        return float(x)
+    if isinstance(x, Mapping):
+        out = {}
+        for k, v in x.items():
+            if not isinstance(k, str):
+                raise TypeError(f"{where} has key {k!r} ({type(k).__name__}); keys must be str")
+            out[k] = _jsonable(v, f"{where}[{k!r}]")
+        return out
+    if isinstance(x, list | tuple):
+        return [_jsonable(v, f"{where}[{i}]") for i, v in enumerate(x)]
+    if isinstance(x, np.ndarray | jax.Array):
+        a = np.asarray(x)
+        if a.dtype.kind in "biufUO":
+            return _jsonable(a.tolist(), where)
+    raise TypeError(
+        f"{where} is {type(x).__name__} {x!r:.80}, which JSON cannot hold; use numbers, "
+        "strings, lists, dicts or numeric arrays"
+    )
+
+
+def _key_form(x: Any) -> Any:
+    # Points equal as Python values share a key: 1.0 and -0.0 key as 1 and 0.
+    if isinstance(x, float) and x.is_integer() and abs(x) < 2**53:
+        return int(x)
+    if isinstance(x, dict):
+        return {k: _key_form(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_key_form(v) for v in x]
+    return x
+
+
+def _key(point: dict) -> str:
+    """The canonical key of a point already made JSON values by `_jsonable`."""
+    return json.dumps(_key_form(point), sort_keys=True, separators=(",", ":"))
+
+
+def _record(line: bytes) -> dict | None:
+    """The record a line holds, or None if it is not one."""
+    try:
+        rec = json.loads(line)
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    if isinstance(rec, dict) and isinstance(rec.get("point"), dict) and "result" in rec:
+        return rec
+    return None
+
+
+class _Journal:
+    """A sweep's JSONL file, safe to share between processes and to kill at any byte.
+
+    Every record is one line written by one `write` and `fsync`ed while holding a lock
+    (a POSIX record lock on byte 0 of the side file `<path>.lock`), so under the lock
+    the file is complete lines, except a torn last line left by a writer that died: a
+    torn line whose JSON is complete lacks only its newline, which is added; any other
+    is truncated away (warning once), and its point is evaluated again. A process
+    evaluating a point holds a lock on a byte of the side file chosen by the point's
+    key, so a second process defers that point instead of evaluating it too. The OS
+    releases every lock of a killed process.
+    """
+
+    def __init__(self, path: Path):
+        self.path = path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        new = not path.exists()
+        flags = os.O_RDWR | os.O_CREAT | os.O_APPEND | getattr(os, "O_BINARY", 0)
+        self.fd = os.open(path, flags, 0o666)
+        self.lock_fd = None
+        if fcntl is not None:
+            lock_path = path.with_name(path.name + ".lock")
+            self.lock_fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o666)
+        if new:
+            _fsync_dir(path.parent)
+        self.offset = 0  # bytes of complete lines read
+        self.lines = 0
+        self.done: dict[str, dict] = {}
+        self.warned = False
+
+    def close(self) -> None:
+        os.close(self.fd)
+        if self.lock_fd is not None:
+            os.close(self.lock_fd)  # releases every lock of this process on the side file
+
+    def _lock(self, start: int, blocking: bool = True) -> bool:
+        if self.lock_fd is None:
+            return True
+        flags = fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB)
+        try:
+            fcntl.lockf(self.lock_fd, flags, 1, start)
+        except OSError as e:
+            if blocking or e.errno not in (errno.EACCES, errno.EAGAIN):
+                raise
+            return False
+        return True
+
+    def _unlock(self, start: int) -> None:
+        if self.lock_fd is not None:
+            fcntl.lockf(self.lock_fd, fcntl.LOCK_UN, 1, start)
+
+    @staticmethod
+    def _claim_byte(key: str) -> int:
+        return 1 + int.from_bytes(hashlib.blake2b(key.encode(), digest_size=3).digest(), "big")
+
+    def claim(self, key: str, blocking: bool) -> bool:
+        """Lock `key` for evaluation; False if another process holds it (non-blocking)."""
+        return self._lock(self._claim_byte(key), blocking)
+
+    def release(self, key: str) -> None:
+        self._unlock(self._claim_byte(key))
+
+    def sync(self) -> None:
+        """Read the lines other processes appended since the last call, under the lock."""
+        self._lock(0)
+        try:
+            self._read()
+        finally:
+            self._unlock(0)
+
+    def _read(self) -> None:
+        size = os.fstat(self.fd).st_size
+        if size < self.offset:  # shortened by hand: read it again
+            self.offset, self.lines = 0, 0
+            self.done.clear()
+        data = self._pread(size - self.offset, self.offset)
+        end = data.rfind(b"\n") + 1
+        for line in data[:end].split(b"\n")[:-1]:
+            self.lines += 1
+            if not line.strip():
+                continue
+            rec = _record(line)
+            if rec is None:
+                raise ValueError(
+                    f"{self.path}, line {self.lines}, is not a sweep record "
+                    f'{{"point": {{…}}, "result": …}}: {line[:80]!r}. Fix or delete that '
+                    "line (the other lines are kept) and run again."
+                )
+            self.done[_key(rec["point"])] = rec
+        self.offset += end
+        tail = data[end:]
+        if not tail:
+            return
+        rec = _record(tail)
+        if rec is not None:  # complete but for its newline
+            self._write(b"\n")
+            self.offset += len(tail) + 1
+            self.lines += 1
+            self.done[_key(rec["point"])] = rec
+            return
+        os.ftruncate(self.fd, self.offset)
+        os.fsync(self.fd)
+        if not self.warned:
+            self.warned = True
+            warnings.warn(
+                f"{self.path}: removed a torn last line ({len(tail)} bytes, left by an "
+                "interrupted write); its point will be evaluated again.",
+                RuntimeWarning,
+                stacklevel=4,
+            )
+
+    def _pread(self, n: int, offset: int) -> bytes:
+        os.lseek(self.fd, offset, os.SEEK_SET)  # writes append whatever the position
+        parts = []
+        while n > 0 and (part := os.read(self.fd, n)):
+            parts.append(part)
+            n -= len(part)
+        return b"".join(parts)
+
+    def _write(self, data: bytes) -> None:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(self.fd, view) :]
+        os.fsync(self.fd)
+
+    def append(self, key: str, rec: dict) -> dict:
+        """Write `rec` unless its point is already in the file; the record on file."""
+        line = (json.dumps(rec) + "\n").encode()
+        self._lock(0)
+        try:
+            self._read()
+            if key not in self.done:
+                self._write(line)
+                self.offset += len(line)
+                self.lines += 1
+                self.done[key] = rec
+            return self.done[key]
+        finally:
+            self._unlock(0)
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def sweep(
@@ -221,31 +556,84 @@ def sweep(
     """Evaluate every point, writing `{"point": …, "result": …}` lines to `path` (JSONL).
 
     Points already in `path` are not evaluated again, so a sweep that was interrupted
-    resumes where it stopped. Returns the records in `points` order.
+    resumes where it stopped. Returns the records in `points` order, as the file holds
+    them (NumPy scalars and arrays become numbers and lists).
+
+    - Each finished point is appended and `fsync`ed at once: a sweep killed at any
+      moment keeps every finished point, and a torn last line is repaired on the next
+      run (a `RuntimeWarning`; that one point is evaluated again).
+    - Points are matched by value: `np.int64(3)`, `3` and `3.0` are one point.
+    - A result that JSON cannot hold raises `TypeError` naming the point; the points
+      finished before it stay in the file.
+    - Processes sweeping into one file share it (a lock on `<path>.lock`): each point is
+      evaluated by one of them and written once. (POSIX; without `fcntl`, one process
+      per file.)
     """
+    if not callable(evaluate):
+        raise TypeError(f"evaluate must be callable(point) -> dict; got {evaluate!r}.")
+    if path is not None and not isinstance(path, str | os.PathLike):
+        raise TypeError(f"path must be a file path or None; got {path!r}.")
+    if not isinstance(progress, bool):
+        raise TypeError(f"progress must be True or False; got {progress!r}.")
+    if not isinstance(desc, str):
+        raise TypeError(f"desc must be a str; got {desc!r}.")
+    if isinstance(points, Mapping | str) or not isinstance(points, Iterable):
+        raise TypeError(f"points must be an iterable of dicts; got {type(points).__name__}.")
     points = list(points)
-    done: dict[str, dict] = {}
-    if path is not None:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        if path.exists():
-            for line in path.read_text().splitlines():
-                if line.strip():
-                    rec = json.loads(line)
-                    done[_key(rec["point"])] = rec
-    bar = Progress(len(points), desc, progress)
-    bar.done = sum(_key(p) in done for p in points)
-    records = []
-    for point in points:
-        k = _key(point)
-        if k not in done:
-            rec = {"point": dict(point), "result": dict(evaluate(point))}
-            if path is not None:
-                with open(path, "a") as f:
-                    f.write(json.dumps(rec, default=float) + "\n")
-                    f.flush()
-                    os.fsync(f.fileno())
-            done[k] = rec
+    canon, first = [], {}
+    for i, p in enumerate(points):
+        if not isinstance(p, Mapping):
+            raise TypeError(f"sweep: points[{i}] must be a dict; got {type(p).__name__}.")
+        try:
+            c = _jsonable(p, f"points[{i}]")
+        except TypeError as e:
+            raise TypeError(f"sweep: {e}.") from None
+        canon.append(c)
+        first.setdefault(_key(c), i)
+    keys = [_key(c) for c in canon]
+
+    def evaluated(i: int) -> dict:
+        out = evaluate(points[i])
+        if not isinstance(out, Mapping):
+            raise TypeError(
+                f"sweep: evaluate({canon[i]}) returned {type(out).__name__}, not a dict; "
+                "the point was not written."
+            )
+        try:
+            result = _jsonable(out, "result")
+        except TypeError as e:
+            kept = f"; the points finished before it are kept in {path}" if path else ""
+            raise TypeError(
+                f"sweep: the result of point {canon[i]} cannot be written: {e}. The point "
+                f"was not written{kept}."
+            ) from None
+        return {"point": canon[i], "result": result}
+
+    bar = Progress(len(first), desc, progress)
+    if path is None:
+        done = {}
+        for k, i in first.items():
+            done[k] = evaluated(i)
             bar.update()
-        records.append(done[k])
-    return records
+        return [done[k] for k in keys]
+    journal = _Journal(Path(path))
+    try:
+        journal.sync()
+        bar.done = sum(k in journal.done for k in first)
+        todo = [k for k in first if k not in journal.done]
+        deferred = []
+        for blocking, queue in ((False, todo), (True, deferred)):
+            for k in queue:
+                if not journal.claim(k, blocking):
+                    deferred.append(k)  # another process is evaluating it
+                    continue
+                try:
+                    journal.sync()
+                    if k not in journal.done:
+                        journal.append(k, evaluated(first[k]))
+                finally:
+                    journal.release(k)
+                bar.update()
+        return [journal.done[k] for k in keys]
+    finally:
+        journal.close()

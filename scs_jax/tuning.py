@@ -63,7 +63,7 @@ from jax import Array
 from .consistency import AbstractConsistencyTest, ChiSquare, FixedThreshold
 from .engine import detect, diagnose
 from .model import CompiledModel
-from .montecarlo import Tally, Trials, metrics, tally, trial_keys, wilson
+from .montecarlo import Tally, Trials, _chunks, _count, _seed, metrics, tally, wilson
 from .stats import chi2_threshold, optimal_pfa
 from .suspensions import candidate_masks
 
@@ -99,6 +99,8 @@ class TrialStats(eqx.Module):
     """Per-node statistics of a batch of trials, and each trial's fault mode.
 
     statistic: [n, n_nodes] float, the test's statistic (SCS: D; FT: the range).
+        A NaN statistic never rejects, as in the engine (`trial_stats` refuses NaN at a
+        tested node; a TrialStats built by hand may hold them and they count so).
     dof: [n, n_nodes] int, m − 1 over the node's available values (0: not tested).
     mode: [n] int, −1 for a nominal trial, k for fault mode k.
     max_dof: static, the largest dof a node can have (`model.max_dof`): the size of the
@@ -145,13 +147,11 @@ def _concrete(x) -> np.ndarray | None:
 
 
 def _sample_chunks(model, sampler, n_trials, seed, chunk_size, fn):
-    """`fn(trials, n)` over fixed-shape chunks of sampled trials (the last one padded)."""
-    keys = trial_keys(seed, n_trials)
-    size = min(chunk_size, n_trials)
-    for start in range(0, n_trials, chunk_size):
-        n = min(chunk_size, n_trials - start)
-        index = np.minimum(np.arange(start, start + size), start + n - 1)
-        yield start, n, fn(sampler(keys[index], index), n)
+    """`fn(trials, n)` over fixed-shape chunks of sampled, checked trials (the last one
+    padded); `seed` and `chunk_size` are checked before the first sample."""
+    seed, chunk_size = _seed(seed), _count("chunk_size", chunk_size, 1)
+    for start, n, trials in _chunks(model, sampler, n_trials, seed, chunk_size):
+        yield start, n, fn(trials, n)
 
 
 def trial_stats(
@@ -172,10 +172,15 @@ def trial_stats(
         test: whose statistic to keep; default `ChiSquare` (D). `FixedThreshold(0.0)`
             keeps the FT range. Thresholds do not matter here.
         chunk_size: trials per `detect` call; all chunks have this shape (one compile).
+
+    Raises ValueError if a tested node's statistic is NaN (a node the engine could not
+    test, e.g. readings so large that their squares overflow): counted as "no
+    rejection", it would pass for a miss in a faulty trial and spare a false alarm in a
+    nominal one.
     """
     mode = np.asarray(mode)
-    if mode.ndim != 1 or not np.issubdtype(mode.dtype, np.integer):
-        raise ValueError(f"mode must be a 1-D integer array [n_trials]; got {mode!r}.")
+    if mode.ndim != 1 or mode.size == 0 or not np.issubdtype(mode.dtype, np.integer):
+        raise ValueError(f"mode must be a non-empty 1-D integer array [n_trials]; got {mode!r}.")
     test = ChiSquare(0.01) if test is None else test
     stat, dof = [], []
 
@@ -186,9 +191,20 @@ def trial_stats(
     for _, _, (s, d) in _sample_chunks(model, sampler, len(mode), seed, chunk_size, run):
         stat.append(s)
         dof.append(d)
+    stat, dof = np.concatenate(stat), np.concatenate(dof)
+    bad = np.isnan(stat) & (dof > 0)
+    if bad.any():
+        t, i = (int(x[0]) for x in np.nonzero(bad))
+        raise ValueError(
+            f"trial_stats: the statistic of node {model.node_names[i]!r} is NaN in trial {t} "
+            f"(dof {dof[t, i]}; {int(bad.sum())} NaN statistics in all): the engine could not "
+            "test the node there, e.g. the sampler's readings are so large that their "
+            "squares overflow. A NaN never rejects, so it would count as a miss; make the "
+            "readings finite and moderate, or NaN (missing)."
+        )
     return TrialStats(
-        jnp.asarray(np.concatenate(stat)),
-        jnp.asarray(np.concatenate(dof)),
+        jnp.asarray(stat),
+        jnp.asarray(dof),
         jnp.asarray(mode, jnp.int32),
         max(model.max_dof, 1),
     )
