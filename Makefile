@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 # XLA compiles are the slow part of a first run: keep them between runs.
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
 
-.PHONY: demo test lint clean
+.PHONY: demo test lint docs clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -23,6 +23,10 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check scs_jax tests benchmarks
 	$(BIN)/ruff format --check scs_jax tests benchmarks
+
+# The API reference from the docstrings (Sphinx autodoc); any warning fails the build.
+docs: $(STAMP)
+	$(BIN)/python -m sphinx -W --keep-going -E -b html docs docs/_build/html
 
 clean:
 	rm -rf $(VENV) results

@@ -5,7 +5,6 @@ APIs with it, autodoc reads the docstrings the code already has, and napoleon re
 Google style (Args:, Returns:, Attributes:). The build is autodoc only: nothing executes.
 """
 
-import importlib.util
 import re
 import sys
 from pathlib import Path
@@ -19,7 +18,7 @@ author = "scs_jax contributors"
 release = version = scs_jax.__version__
 
 extensions = ["sphinx.ext.autodoc", "sphinx.ext.napoleon", "sphinx.ext.mathjax"]
-exclude_patterns = ["_build", "results_*.md", "img"]
+exclude_patterns = ["_build"]
 root_doc = "index"
 
 # `name` in a docstring is a link when Sphinx knows the object, code otherwise.
@@ -39,8 +38,10 @@ add_module_names = False
 # One page per module under api/, each picked up by api.rst's toctree glob. A page whose
 # module is not in this checkout yet (the package is still growing) is left out of the
 # build, so the reference builds before and after the module lands.
+_package = Path(scs_jax.__file__).parent
 for page in sorted(Path(__file__).parent.glob("api/*.rst")):
-    if importlib.util.find_spec(f"scs_jax.{page.stem}") is None and page.stem != "scs_jax":
+    module = _package / page.stem
+    if page.stem != "scs_jax" and not (module.is_dir() or module.with_suffix(".py").exists()):
         exclude_patterns.append(f"api/{page.name}")
 
 html_theme = "alabaster"
@@ -48,7 +49,7 @@ html_title = f"scs_jax {release}"
 
 
 # The docstrings are written to read as plain text in `help()`: lists of "name: what it
-# is" entries with hanging indents, and examples indented under a line ending in ":".
+# is" entries with hanging indents, and examples and formulas indented under a paragraph.
 # Docutils reads a hanging indent as an error ("Unexpected indentation"), so before
 # napoleon sees a docstring, its plain-text lists become bullet lists and its examples
 # literal blocks. Google sections (Args:, Returns:, ...) are napoleon's and left alone.
@@ -110,14 +111,13 @@ def _plain_to_rst(lines: list[str]) -> list[str]:
         after = next((n for n in lines[k:] if n.strip()), None)
         if (
             section is None
-            and out[-1].endswith(":")
             and not out[-1].endswith("::")
             and k < len(lines)
             and not lines[k].strip()
             and after is not None
             and _indent(after) > base
         ):
-            out[-1] += ":"
+            out[-1] += ":" if out[-1].endswith(":") else " ::"
     return out
 
 
