@@ -94,7 +94,7 @@ def power_bus_readings(
     n_trials: int,
     *,
     sigma: tuple[float, float, float] = (0.05, 0.05, 0.02),
-    **nominal: float,
+    **nominal: float | tuple[float, float, float],
 ) -> np.ndarray:
     """[n_trials, 3] nominal noisy readings: the steady state plus N(0, σ²) per sensor.
 

@@ -93,6 +93,9 @@ def three_tank_model(
         sigma: σ of sensors y1 (p1), y2 (q2), y3 (q0).
         q_valve, q_tank: process-noise variances of the valve and tank relations.
 
+    The resistances are constants of the relations (not array fields), so they cannot be
+    overridden per trial with `params`: build another model to change them.
+
     Objects: components V1, V2, V3, T1, T2, T3, then sensors y1, y2, y3.
     """
     keep = _CUT if cut else dict.fromkeys(_CUT)
