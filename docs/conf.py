@@ -123,6 +123,11 @@ def _plain_to_rst(lines: list[str]) -> list[str]:
 
 def _to_rst(app, what, name, obj, options, lines):
     lines[:] = [_BAR.sub(lambda m: m.group(1) or r"\|", n) for n in _plain_to_rst(lines)]
+    if what in {"attribute", "data", "property"} and lines and ":" in lines[0]:
+        # Napoleon reads "a: b" opening a property's docstring as "type: description";
+        # here it is prose ("Default candidates: every component, ..."), and the type is
+        # in the signature. An empty type before it keeps the sentence whole.
+        lines[0] = ": " + lines[0]
 
 
 def _skip_tuple_fields(app, what, name, obj, skip, options):
