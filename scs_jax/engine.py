@@ -229,7 +229,10 @@ def diagnose(
     consistent = np.zeros((readings.shape[0], len(names)), dtype=bool)
     if which.size:
         sub = jax.tree.map(lambda a: a[which], (readings, p))
-        consistent[which] = mode.isolate(model, *sub, masks, test, table, chunk=chunk, place=place)
+        carry = None if found.carry is None else found.carry.take(which)
+        consistent[which] = mode.isolate(
+            model, *sub, masks, test, table, chunk=chunk, place=place, carry=carry
+        )
     suspects = jnp.asarray(consistent) & detected[:, None]
     return Diagnosis(
         detected,

@@ -7,8 +7,10 @@ the engine evaluates all of them at once under vmap.
 
 from __future__ import annotations
 
+import functools
 import itertools
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -18,6 +20,53 @@ __all__ = ["candidate_masks"]
 
 
 def candidate_masks(
+    model: CompiledModel, candidates: str | Sequence[str | Sequence[str]] = "singles"
+) -> tuple[tuple[str, ...], np.ndarray]:
+    """Names and masks [n_candidates, n_objects] of the isolation candidates (cached:
+    they depend only on the model's names and groups). See `_candidate_masks`."""
+    key = candidates if isinstance(candidates, str) else _entries_key(candidates)
+    names, masks = _cached(
+        model.component_names, model.sensor_names, model.group_names, model.group_members, key
+    )
+    return names, masks.copy()
+
+
+def _entries_key(candidates) -> tuple:
+    try:
+        return tuple(c if isinstance(c, str) else tuple(c) for c in candidates)
+    except TypeError:
+        raise ValueError(
+            f"candidates must be 'singles', 'pairs' or a list of names; got {candidates!r}."
+        ) from None
+
+
+@functools.lru_cache(maxsize=32)
+def _cached(components, sensors, group_names, group_members, key):
+    return _candidate_masks(_Names(components, sensors, group_names, group_members), key)
+
+
+class _Names(NamedTuple):
+    component_names: tuple[str, ...]
+    sensor_names: tuple[str, ...]
+    group_names: tuple[str, ...]
+    group_members: tuple[tuple[int, ...], ...]
+
+    @property
+    def object_names(self):
+        return self.component_names + self.sensor_names
+
+    @property
+    def candidate_names(self):
+        return self.object_names + self.group_names
+
+    @property
+    def n_objects(self):
+        return len(self.object_names)
+
+    object_index = CompiledModel.object_index
+
+
+def _candidate_masks(
     model: CompiledModel, candidates: str | Sequence[str | Sequence[str]] = "singles"
 ) -> tuple[tuple[str, ...], np.ndarray]:
     """Names and masks [n_candidates, n_objects] of the isolation candidates.

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Callable, Mapping
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
@@ -49,11 +49,14 @@ class Detection(NamedTuple):
     estimate: [batch, n_nodes] estimate of every node value (NaN where unobservable).
     residual: [batch, n_rows] normalized residual of every row of the mode's system, or
         None where the mode has no rows (one-pass).
+    carry: what the mode's isolation may reuse (an object with `take(rows)` giving the
+        carry of those trials), or None.
     """
 
     tests: NodeStats
     estimate: Array
     residual: Array | None
+    carry: Any = None
 
 
 class AbstractMode(eqx.Module):
@@ -101,8 +104,10 @@ class AbstractMode(eqx.Module):
         *,
         chunk: int | None,
         place: Place,
+        carry: Any = None,
     ) -> np.ndarray:
-        """[batch, n_masks] bool: every test consistent under that suspension mask."""
+        """[batch, n_masks] bool: every test consistent under that suspension mask.
+        `carry`: the detection's carry of these trials (`Detection.carry.take`)."""
 
 
 def threshold_table(

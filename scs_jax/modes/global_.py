@@ -147,21 +147,22 @@ def system(model: CompiledModel) -> System:
 
 
 def _initial(model, sys: System, z: Array) -> Array:
+    """Initial guess [N]: a sensed node's mean finite reading, then relations in
+    breadth-first order; 0 where nothing reaches. Built as scalars and stacked once
+    (a chain of scatters compiles slowly)."""
     rels = [c.relations() for c in model.components]
-    x = jnp.zeros((model.n_nodes,), z.dtype)
+    ok = jnp.isfinite(z)
+    zf = jnp.where(ok, z, 0.0)
+    val = {}
     for v, sensors in sys.sensed:
-        zs = z[jnp.asarray(sensors)]
-        ok = jnp.isfinite(zs)
-        n = jnp.sum(ok)
-        x = x.at[v].set(
-            jnp.where(
-                n > 0, jnp.sum(jnp.where(ok, zs, 0.0)) / jnp.maximum(n, 1).astype(z.dtype), 0.0
-            )
-        )
+        idx = np.asarray(sensors)
+        n = jnp.sum(ok[idx]).astype(z.dtype)
+        val[v] = jnp.where(n > 0, jnp.sum(zf[idx]) / jnp.maximum(n, 1.0), 0.0)
     for v, ci, li, srcs in sys.filled:
-        f = rels[ci][li].fn(*(x[u] for u in srcs))
-        x = x.at[v].set(jnp.where(jnp.isfinite(f), f, 0.0))
-    return x
+        f = rels[ci][li].fn(*(val[u] for u in srcs))
+        val[v] = jnp.where(jnp.isfinite(f), f, 0.0)
+    zero = jnp.zeros((), z.dtype)
+    return jnp.stack([jnp.asarray(val.get(v, zero), z.dtype) for v in range(model.n_nodes)])
 
 
 def _rows(model, sys: System, x: Array, z: Array):
@@ -347,6 +348,19 @@ class _Basis(NamedTuple):
     exact_only: int  # parity directions without noise at the reference (0: fast path ok)
 
 
+_BASES: dict = {}
+
+
+def _cached_basis(J: np.ndarray, s: np.ndarray, eps: float) -> _Basis:
+    """`_host_basis`, remembered for the last few (J, s) (a Monte Carlo calls it per chunk)."""
+    key = (J.tobytes(), s.tobytes(), J.shape, eps)
+    if key not in _BASES:
+        if len(_BASES) >= 8:
+            _BASES.pop(next(iter(_BASES)))
+        _BASES[key] = _host_basis(J, s, eps)
+    return _BASES[key]
+
+
 def _host_basis(J: np.ndarray, s: np.ndarray, eps: float) -> _Basis:
     m, n = J.shape
     valid = np.isfinite(s) & np.all(np.isfinite(J), axis=1)
@@ -377,52 +391,128 @@ def _host_basis(J: np.ndarray, s: np.ndarray, eps: float) -> _Basis:
     return _Basis(rho, gam, b0, pinv, observable, rank, int((~pos).sum()))
 
 
-def _fit_fast(basis, r, s, x0, s_fn, iterations, eps) -> _Fit:
-    rho, gam, b0, pinv = basis
-    rt = rho * r
-    pi = b0.T @ rt
-    x = x0
-    fit = None
-    for step in range(iterations):
+def _orthonormal_rows(A: Array, tol: Array) -> tuple[Array, Array]:
+    """Orthonormal rows Q [k, p] spanning the row space of A [k, p] (dropped rows are
+    zero), and its rank: modified Gram–Schmidt, twice (k is a handful of rows)."""
+    qs = []
+    for j in range(A.shape[0]):
+        v = A[j]
+        for _ in range(2):
+            for q in qs:
+                v = v - (q @ v) * q
+        n = jnp.sqrt(v @ v)
+        keep = n > tol
+        qs.append(jnp.where(keep, v / jnp.where(keep, n, 1.0), 0.0))
+    Q = jnp.stack(qs)
+    return Q, jnp.sum(jnp.any(Q != 0, axis=1)).astype(jnp.int32)
+
+
+class _Factor(NamedTuple):
+    """The factorization for one set of row variances (fast path), per group."""
+
+    T: Array  # [p, M]: u = T (rho r)
+    leverage: Array  # [M] Ω_ii = ‖Bw_i‖²
+    tol: Array
+    ok: Array
+    Q: Array | None  # [n_masks, k, p] row-space bases of Bw[R] per mask
+    rank: Array | None  # [n_masks]
+
+
+@eqx.filter_jit
+def _factor(b0, rho, s, rows, eps) -> _Factor:
+    """Cholesky of C = B0ᵀ diag(s̃) B0 for each row of s [G, M] (distinct variances)."""
+
+    def one(s):
         st = rho**2 * s
-        C = b0.T @ (st[:, None] * b0)
-        L = jnp.linalg.cholesky(C)
-        bw = jax.scipy.linalg.solve_triangular(L, b0.T, lower=True).T
-        u = jax.scipy.linalg.solve_triangular(L, pi, lower=True)
-        omega = bw @ u
-        delta = -(pinv @ (rt - st * omega))
-        x = x0 + gam * delta
-        leverage = jnp.sum(bw**2, axis=1)
-        rtol = 1e3 * eps * jnp.maximum(jnp.max(jnp.sqrt(leverage)), 1e-30)
-        noisy = st > 0
-        resid = jnp.where(
-            noisy & (leverage > rtol),
-            omega / jnp.sqrt(jnp.where(leverage > rtol, leverage, 1.0)),
-            0.0,
-        )
-        ok = (
-            jnp.all(jnp.isfinite(rt))
-            & jnp.all(jnp.isfinite(st))
-            & jnp.all(st >= 0)
-            & jnp.all(jnp.isfinite(u))
-            & jnp.all(jnp.isfinite(bw))
-        )
-        fit = _Fit(
-            u,
-            bw,
-            jnp.asarray(b0.shape[1], jnp.int32),
-            jnp.zeros((), bool),
-            None,
-            None,
-            x,
-            resid,
-            rtol,
-            rtol,
-            ok,
-        )
-        if step + 1 < iterations:
-            s = s_fn(x)
-    return fit
+        L = jnp.linalg.cholesky(b0.T @ (st[:, None] * b0))
+        T = jax.scipy.linalg.solve_triangular(L, b0.T, lower=True)
+        lev = jnp.sum(T**2, axis=0)
+        tol = 1e3 * eps * jnp.maximum(jnp.sqrt(jnp.max(lev)), 1e-30)
+        ok = jnp.all(jnp.isfinite(T)) & jnp.all(st >= 0)
+        if rows is None:
+            return _Factor(T, lev, tol, ok, None, None)
+        bw = jnp.concatenate([T.T, jnp.zeros((1, T.shape[0]), T.dtype)])
+        Q, rank = jax.vmap(lambda r: _orthonormal_rows(bw[r], tol))(rows)
+        return _Factor(T, lev, tol, ok, Q, rank)
+
+    return jax.vmap(one)(s)
+
+
+@eqx.filter_jit
+def _apply(f: _Factor, group, basis, dof, r, s, x0, table):
+    """Per trial (fast path): detection arrays, or consistency under each mask.
+
+    With few groups (distinct variance vectors) every group is applied to every trial as
+    one matrix product and each trial keeps its own: dense work instead of per-trial
+    gathers of [p, M] and [n_masks, k, p] matrices. Under a mask, D_R = ‖u‖² − ‖Q u‖²
+    (Q orthonormal rows): exact to eps·D, far below any threshold for D < 1e4 / eps.
+    """
+    rho, gam, pinv = basis
+    g_count = f.T.shape[0]
+    rt = rho * r  # [B, M]
+    if g_count <= _DENSE_GROUPS:
+        u = jnp.take_along_axis(jnp.einsum("gpm,bm->bgp", f.T, rt), group[:, None, None], axis=1)[
+            :, 0
+        ]
+    else:
+        u = jnp.einsum("bpm,bm->bp", f.T[group], rt)
+    d = jnp.sum(u**2, axis=-1)
+    if f.Q is not None:
+        if g_count <= _DENSE_GROUPS:
+            proj = jnp.einsum("gmkp,bp->bgmk", f.Q, u)
+            proj = jnp.take_along_axis(proj, group[:, None, None, None], axis=1)[:, 0]
+        else:
+            proj = jnp.einsum("bmkp,bp->bmk", f.Q[group], u)
+        dm = jnp.maximum(d[:, None] - jnp.sum(proj**2, axis=-1), 0.0)
+        dofm = dof - f.rank[group]
+        thr = table[jnp.clip(dofm - 1, 0, table.shape[0] - 1), 0]
+        return {"consistent": ~((dofm >= 1) & ~(dm <= thr))}
+    if g_count <= _DENSE_GROUPS:
+        omega = jnp.take_along_axis(
+            jnp.einsum("gpm,bp->bgm", f.T, u), group[:, None, None], axis=1
+        )[:, 0]
+    else:
+        omega = jnp.einsum("bpm,bp->bm", f.T[group], u)
+    st = rho**2 * s
+    x = x0 - gam * ((rt - st * omega) @ pinv.T)
+    lev, tol = f.leverage[group], f.tol[group][:, None]
+    safe = (st > 0) & (lev > tol)
+    resid = jnp.where(safe, omega / jnp.sqrt(jnp.where(safe, lev, 1.0)), 0.0)
+    thr = table[jnp.clip(dof - 1, 0, table.shape[0] - 1), 0]
+    return {
+        "reject": (dof >= 1) & ~(d <= thr),
+        "statistic": d,
+        "dof": jnp.full(d.shape, dof, jnp.int32),
+        "threshold": jnp.full(d.shape, thr),
+        "estimate": x,
+        "residual": resid,
+    }
+
+
+_DENSE_GROUPS = 8
+
+
+@eqx.filter_jit
+def _linearize(model, readings, params):
+    """Per trial: initial guess x0 [N], residuals r [M] and variances s [M] at x0."""
+    model, params = cast(model, readings.dtype), cast(params, readings.dtype)
+    sys = _system(model)
+
+    def trial(z, p):
+        m = with_params(model, p)
+        x0 = _initial(m, sys, z)
+        r, s, _ = _rows(m, sys, x0, z)
+        return x0, r, s
+
+    return jax.vmap(trial)(readings, params)
+
+
+@eqx.filter_jit
+def _variances(model, readings, params, x):
+    """Row variances [B, M] at the estimates x [B, N]."""
+    model, params = cast(model, readings.dtype), cast(params, readings.dtype)
+    sys = _system(model)
+    return jax.vmap(lambda z, p, x: _rows(with_params(model, p), sys, x, z)[1])(readings, params, x)
 
 
 # --- the mode ---------------------------------------------------------------------
@@ -498,7 +588,7 @@ class GlobalParity(AbstractMode):
         x_ref, J, s = _reference(model, readings[ref], p_ref)
         J, s = np.asarray(J, np.float64), np.asarray(s, np.float64)
         # J carries the rounding of the batch's dtype: rank decisions use its eps.
-        basis = _host_basis(J, s, eps)
+        basis = _cached_basis(J, s, eps)
         if basis.rank == sys.n_rows or basis.b0.shape[1] + basis.exact_only == 0:
             names = [model.node_names[i] for i in np.flatnonzero(~basis.observable)]
             raise ValueError(
@@ -513,19 +603,21 @@ class GlobalParity(AbstractMode):
         fast = linear and basis.exact_only == 0
         return sys, basis, fast, finite, eps, fields
 
-    def _run(self, model, readings, params, masks, table, place):
-        """(detection arrays, consistent [B, n_masks] or None)."""
-        sys, basis, fast, finite, eps, fields = self._prepare(model, readings, params)
+    def _run(self, model, readings, params, masks, table, place, carry=None):
+        """Detection arrays (masks None) or {"consistent": [B, n_masks]}, and the carry."""
+        prep = self._prepare(model, readings, params) if carry is None else carry.prep
+        sys, basis, fast, finite, eps, fields = prep
+        if carry is not None:
+            finite = carry.fast
         n = readings.shape[0]
         rows = None if masks is None else jnp.asarray(_removed_rows(sys, masks))
         out = {}
         todo = np.arange(n)
+        lin = None
         if fast:
-            b = cast(tuple(jnp.asarray(a) for a in basis[:4]), readings.dtype)
-            its = self.iterations if _varies(model, fields, "variance") else 1
             idx = np.flatnonzero(finite)
-            ok = self._blocks(
-                _fast_kernel, idx, (model, b, its, eps), readings, params, rows, table, place, out
+            ok, lin = self._fast(
+                model, readings, params, idx, basis, rows, table, eps, fields, out, carry
             )
             todo = np.concatenate([idx[~ok], np.flatnonzero(~finite)])
         if todo.size:
@@ -543,7 +635,74 @@ class GlobalParity(AbstractMode):
                 out,
                 general=True,
             )
-        return out
+        routed = np.zeros(n, bool)
+        routed[np.setdiff1d(np.arange(n), todo)] = True
+        return out, _Carry(prep, routed, lin)
+
+    def _fast(self, model, readings, params, idx, basis, rows, table, eps, fields, out, carry):
+        """Complete trials of a model with a constant Jacobian: one factorization per
+        distinct variance vector (the host groups them), a few matrix products per trial.
+        Returns which trials it could represent (the others go to the general path) and
+        their linearization (x0, r, s), reused by isolation."""
+        n = readings.shape[0]
+        dtype = readings.dtype
+        rho, gam, b0, pinv = (jnp.asarray(a, dtype) for a in basis[:4])
+        dof = basis.b0.shape[1]
+        varies = _varies(model, fields, "variance")
+        ok_all = np.ones(idx.size, bool)
+        lin = (
+            np.zeros((n, model.n_nodes), dtype),
+            np.zeros((n, basis.rho.size), dtype),
+            np.zeros((n, basis.rho.size), dtype),
+        )
+        size = min(self.chunk, padded_size(idx.size)) if idx.size else 0
+        pos = 0
+        factors: dict = {}  # blocks of a call share their few variance groups
+
+        def factor(groups, rows):
+            key = (np.asarray(groups).tobytes(), rows is None)
+            if key not in factors:
+                factors[key] = _factor(b0, rho, groups, rows, eps)
+            return factors[key]
+
+        for block, take in blocks(idx, size) if idx.size else ():
+            if carry is not None:
+                x0, r, s_np = (jnp.asarray(a[take]) for a in carry.lin)
+                s_np = np.asarray(s_np)
+            else:
+                z, p = jax.tree.map(lambda a, take=take: a[take], (readings, params))
+                x0, r, s = _linearize(model, z, p)
+                s_np = np.asarray(s)
+            # Iteratively reweighted: variances that depend on x are re-evaluated at the
+            # estimate until they settle (the spacecraft's settle at once). Isolation
+            # starts from detection's settled variances.
+            settle = varies and carry is None
+            for _ in range(self.iterations if settle else 1):
+                groups, inv = _groups(s_np)
+                f = factor(groups, None if settle else rows)
+                res = _apply(f, inv, (rho, gam, pinv), dof, r, jnp.asarray(s_np), x0, table)
+                if not settle:
+                    break
+                x = jnp.where(basis.observable, res["estimate"], x0)
+                s_new = np.asarray(_variances(model, z, p, x))
+                moved = ~np.all(np.isclose(s_new, s_np, rtol=1e-5, atol=0.0), axis=1)
+                if not moved.any():
+                    break
+                s_np = np.where(moved[:, None], s_new, s_np)
+            if settle and rows is not None:
+                groups, inv = _groups(s_np)
+                f = factor(groups, rows)
+                res = _apply(f, inv, (rho, gam, pinv), dof, r, jnp.asarray(s_np), x0, table)
+            ok = np.asarray(f.ok)[np.asarray(inv)][: block.size]
+            res = {k: np.array(v[: block.size]) for k, v in res.items()}
+            if "estimate" in res:
+                res["estimate"][:, ~basis.observable] = np.nan
+            _store(out, res, block, ok, n)
+            for a, v in zip(lin, (x0, r, s_np), strict=True):
+                a[block] = np.asarray(v)[: block.size]
+            ok_all[pos : pos + block.size] = ok
+            pos += block.size
+        return ok_all, lin
 
     def _blocks(
         self, kernel, idx, static, readings, params, rows, table, place, out, general=False
@@ -559,15 +718,12 @@ class GlobalParity(AbstractMode):
             res = jax.tree.map(lambda a, k=block.size: np.asarray(a)[:k], res)
             ok = res.pop("ok")
             ok_all[pos : pos + block.size] = ok
-            for key, val in res.items():
-                if key not in out:
-                    out[key] = np.zeros((readings.shape[0], *val.shape[1:]), val.dtype)
-                out[key][block[ok]] = val[ok]
+            _store(out, res, block, ok, readings.shape[0])
             pos += block.size
         return ok_all
 
     def detect(self, model, readings, params, test, table, place) -> Detection:
-        out = self._run(model, readings, params, None, table, place)
+        out, carry = self._run(model, readings, params, None, table, place)
         nan = jnp.full((readings.shape[0], 1), jnp.nan, readings.dtype)
         tests = NodeStats(
             jnp.asarray(out["reject"])[:, None],
@@ -577,12 +733,55 @@ class GlobalParity(AbstractMode):
             nan,
             nan,
         )
-        return Detection(tests, jnp.asarray(out["estimate"]), jnp.asarray(out["residual"]))
+        return Detection(tests, jnp.asarray(out["estimate"]), jnp.asarray(out["residual"]), carry)
 
-    def isolate(self, model, readings, params, masks, test, table, *, chunk, place):
+    def isolate(self, model, readings, params, masks, test, table, *, chunk, place, carry=None):
         mode = self if chunk is None else eqx.tree_at(lambda m: m.chunk, self, int(chunk))
-        out = mode._run(model, readings, params, masks, table, place)
+        out, _ = mode._run(model, readings, params, masks, table, place, carry)
         return out["consistent"]
+
+
+class _Carry(NamedTuple):
+    """What isolation reuses from detection: the host factorization, which trials the
+    fast path took, and their settled linearization (x0, r, s), by trial."""
+
+    prep: tuple
+    fast: np.ndarray
+    lin: tuple | None
+
+    def take(self, rows: np.ndarray) -> _Carry:
+        lin = None if self.lin is None else tuple(a[rows] for a in self.lin)
+        return _Carry(self.prep, self.fast[rows], lin)
+
+
+def _store(out: dict, res: dict, block: np.ndarray, ok: np.ndarray, n: int) -> None:
+    for key, val in res.items():
+        if key not in out:
+            out[key] = np.zeros((n, *val.shape[1:]), val.dtype)
+        out[key][block[ok]] = val[ok]
+
+
+def _groups(s: np.ndarray) -> tuple[Array, Array]:
+    """Distinct rows of s [B, M] (padded to a power of two by repetition, so a new count
+    rarely recompiles) and each trial's row index. Only the columns that vary are
+    compared, as bytes in a dict (np.unique sorts whole rows, 100x slower here)."""
+    s = np.ascontiguousarray(s)
+    varying = ~np.all(s == s[:1], axis=0)
+    if not varying.any():
+        return jnp.asarray(s[:1]), jnp.zeros((s.shape[0],), jnp.int32)
+    v = np.ascontiguousarray(s[:, varying])
+    keys = v.view(np.dtype((np.void, v.dtype.itemsize * v.shape[1]))).ravel()
+    first: dict[bytes, int] = {}
+    inv = np.fromiter((first.setdefault(k, len(first)) for k in keys.tolist()), np.int32)
+    groups = s[np.fromiter(_first_rows(inv, len(first)), np.int64)]
+    g = padded_size(len(groups))
+    groups = np.concatenate([groups, np.repeat(groups[-1:], g - len(groups), axis=0)])
+    return jnp.asarray(groups), jnp.asarray(inv)
+
+
+def _first_rows(inv: np.ndarray, n: int):
+    _, rows = np.unique(inv, return_index=True)
+    return rows[:n]
 
 
 def _outputs(model, sys, fit, rows, table):
@@ -609,21 +808,6 @@ def _general_kernel(model, iterations, eps, readings, params, rows, table):
 
     def trial(z, p):
         return _outputs(model, sys, _general(model, sys, z, p, iterations, eps), rows, table)
-
-    return jax.vmap(trial)(readings, params)
-
-
-@eqx.filter_jit
-def _fast_kernel(model, basis, iterations, eps, readings, params, rows, table):
-    model, params = cast(model, readings.dtype), cast(params, readings.dtype)
-    sys = _system(model)
-
-    def trial(z, p):
-        m = with_params(model, p)
-        x0 = _initial(m, sys, z)
-        r, s, _ = _rows(m, sys, x0, z)
-        fit = _fit_fast(basis, r, s, x0, lambda x: _rows(m, sys, x, z)[1], iterations, eps)
-        return _outputs(model, sys, fit, rows, table)
 
     return jax.vmap(trial)(readings, params)
 

@@ -215,7 +215,7 @@ class OnePass(AbstractMode):
         nodes = _detect_padded(model, readings, params, test, table, place)
         return Detection(nodes, nodes.estimate, None)
 
-    def isolate(self, model, readings, params, masks, test, table, *, chunk, place):
+    def isolate(self, model, readings, params, masks, test, table, *, chunk, place, carry=None):
         n = readings.shape[0]
         consistent = np.zeros((n, masks.shape[0]), dtype=bool)
         everything = np.arange(n)
