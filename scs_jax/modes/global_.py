@@ -391,22 +391,6 @@ def _host_basis(J: np.ndarray, s: np.ndarray, eps: float) -> _Basis:
     return _Basis(rho, gam, b0, pinv, observable, rank, int((~pos).sum()))
 
 
-def _orthonormal_rows(A: Array, tol: Array) -> tuple[Array, Array]:
-    """Orthonormal rows Q [k, p] spanning the row space of A [k, p] (dropped rows are
-    zero), and its rank: modified Gram–Schmidt, twice (k is a handful of rows)."""
-    qs = []
-    for j in range(A.shape[0]):
-        v = A[j]
-        for _ in range(2):
-            for q in qs:
-                v = v - (q @ v) * q
-        n = jnp.sqrt(v @ v)
-        keep = n > tol
-        qs.append(jnp.where(keep, v / jnp.where(keep, n, 1.0), 0.0))
-    Q = jnp.stack(qs)
-    return Q, jnp.sum(jnp.any(Q != 0, axis=1)).astype(jnp.int32)
-
-
 class _Factor(NamedTuple):
     """The factorization for one set of row variances (fast path), per group."""
 
@@ -418,34 +402,47 @@ class _Factor(NamedTuple):
     rank: Array | None  # [n_masks]
 
 
-@eqx.filter_jit
 def _factor(b0, rho, s, rows, eps) -> _Factor:
-    """Cholesky of C = B0ᵀ diag(s̃) B0 for each row of s [G, M] (distinct variances)."""
+    """Cholesky of C = B0ᵀ diag(s̃) B0 for each row of s [G, M] (distinct variances),
+    and under each mask the row space of Bw[R] (SVD: rank and an orthonormal basis).
+    Host float64: a handful of small stacked factorizations, no compile."""
+    b0, rho, s = (np.asarray(a, np.float64) for a in (b0, rho, s))
+    st = rho**2 * s
+    C = np.einsum("mp,gm,mq->gpq", b0, st, b0)
+    ok = np.all(np.isfinite(C), axis=(1, 2)) & np.all(st >= 0, axis=1)
+    eye = np.eye(C.shape[1])
+    L = np.empty_like(C)
+    for g in range(C.shape[0]):
+        try:
+            L[g] = np.linalg.cholesky(C[g] if ok[g] else eye)
+        except np.linalg.LinAlgError:  # not positive definite: the general path takes it
+            L[g], ok[g] = eye, False
+    T = np.linalg.solve(L, np.broadcast_to(b0.T, (C.shape[0], *b0.T.shape)))  # [G, p, M]
+    lev = np.sum(T**2, axis=1)
+    tol = 1e3 * eps * np.sqrt(np.max(lev, axis=1))
+    if rows is None:
+        return _Factor(T, lev, tol, ok, None, None)
+    bw = np.concatenate([T.transpose(0, 2, 1), np.zeros((T.shape[0], 1, T.shape[1]))], axis=1)
+    A = bw[:, np.asarray(rows)]  # [G, n_masks, k, p]
+    _, sv, vt = np.linalg.svd(A, full_matrices=False)
+    keep = sv > tol[:, None, None]
+    return _Factor(T, lev, tol, ok, vt * keep[..., None], keep.sum(-1).astype(np.int32))
 
-    def one(s):
-        st = rho**2 * s
-        L = jnp.linalg.cholesky(b0.T @ (st[:, None] * b0))
-        T = jax.scipy.linalg.solve_triangular(L, b0.T, lower=True)
-        lev = jnp.sum(T**2, axis=0)
-        tol = 1e3 * eps * jnp.maximum(jnp.sqrt(jnp.max(lev)), 1e-30)
-        ok = jnp.all(jnp.isfinite(T)) & jnp.all(st >= 0)
-        if rows is None:
-            return _Factor(T, lev, tol, ok, None, None)
-        bw = jnp.concatenate([T.T, jnp.zeros((1, T.shape[0]), T.dtype)])
-        Q, rank = jax.vmap(lambda r: _orthonormal_rows(bw[r], tol))(rows)
-        return _Factor(T, lev, tol, ok, Q, rank)
 
-    return jax.vmap(one)(s)
+def _device(f: _Factor, dtype) -> _Factor:
+    return jax.tree.map(lambda a: jnp.asarray(a, dtype if a.dtype.kind == "f" else a.dtype), f)
 
 
 @eqx.filter_jit
-def _apply(f: _Factor, group, basis, dof, r, s, x0, table):
+def _apply(f: _Factor, group, basis, dof, r, s, x0, table, reweigh=None):
     """Per trial (fast path): detection arrays, or consistency under each mask.
 
     With few groups (distinct variance vectors) every group is applied to every trial as
     one matrix product and each trial keeps its own: dense work instead of per-trial
     gathers of [p, M] and [n_masks, k, p] matrices. Under a mask, D_R = ‖u‖² − ‖Q u‖²
     (Q orthonormal rows): exact to eps·D, far below any threshold for D < 1e4 / eps.
+    `reweigh` = (model, readings, params, observable): also return the row variances
+    at the estimate ("settled"), for variances that depend on x.
     """
     rho, gam, pinv = basis
     g_count = f.T.shape[0]
@@ -486,10 +483,20 @@ def _apply(f: _Factor, group, basis, dof, r, s, x0, table):
         "threshold": jnp.full(d.shape, thr),
         "estimate": x,
         "residual": resid,
-    }
+    } | ({} if reweigh is None else {"reweighed": _reweigh(x, x0, *reweigh)})
+
+
+def _reweigh(x, x0, model, readings, params, observable):
+    model, params = cast(model, readings.dtype), cast(params, readings.dtype)
+    sys = _system(model)
+    x = jnp.where(observable, x, x0)
+    return jax.vmap(lambda z, p, x: _rows(with_params(model, p), sys, x, z)[1])(readings, params, x)
 
 
 _DENSE_GROUPS = 8
+# Groups are padded to a power of two from 2: one and two distinct variance vectors (all
+# thrusters on; one off) share one compiled kernel.
+_MIN_GROUPS = 2
 
 
 @eqx.filter_jit
@@ -505,14 +512,6 @@ def _linearize(model, readings, params):
         return x0, r, s
 
     return jax.vmap(trial)(readings, params)
-
-
-@eqx.filter_jit
-def _variances(model, readings, params, x):
-    """Row variances [B, M] at the estimates x [B, N]."""
-    model, params = cast(model, readings.dtype), cast(params, readings.dtype)
-    sys = _system(model)
-    return jax.vmap(lambda z, p, x: _rows(with_params(model, p), sys, x, z)[1])(readings, params, x)
 
 
 # --- the mode ---------------------------------------------------------------------
@@ -662,7 +661,7 @@ class GlobalParity(AbstractMode):
         def factor(groups, rows):
             key = (np.asarray(groups).tobytes(), rows is None)
             if key not in factors:
-                factors[key] = _factor(b0, rho, groups, rows, eps)
+                factors[key] = _device(_factor(basis.b0, basis.rho, groups, rows, eps), dtype)
             return factors[key]
 
         for block, take in blocks(idx, size) if idx.size else ():
@@ -680,11 +679,20 @@ class GlobalParity(AbstractMode):
             for _ in range(self.iterations if settle else 1):
                 groups, inv = _groups(s_np)
                 f = factor(groups, None if settle else rows)
-                res = _apply(f, inv, (rho, gam, pinv), dof, r, jnp.asarray(s_np), x0, table)
+                res = _apply(
+                    f,
+                    inv,
+                    (rho, gam, pinv),
+                    dof,
+                    r,
+                    jnp.asarray(s_np),
+                    x0,
+                    table,
+                    (model, z, p, jnp.asarray(basis.observable)) if settle else None,
+                )
                 if not settle:
                     break
-                x = jnp.where(basis.observable, res["estimate"], x0)
-                s_new = np.asarray(_variances(model, z, p, x))
+                s_new = np.asarray(res.pop("reweighed"))
                 moved = ~np.all(np.isclose(s_new, s_np, rtol=1e-5, atol=0.0), axis=1)
                 if not moved.any():
                     break
@@ -768,13 +776,13 @@ def _groups(s: np.ndarray) -> tuple[Array, Array]:
     s = np.ascontiguousarray(s)
     varying = ~np.all(s == s[:1], axis=0)
     if not varying.any():
-        return jnp.asarray(s[:1]), jnp.zeros((s.shape[0],), jnp.int32)
+        return jnp.asarray(np.repeat(s[:1], _MIN_GROUPS, axis=0)), jnp.zeros(s.shape[:1], jnp.int32)
     v = np.ascontiguousarray(s[:, varying])
     keys = v.view(np.dtype((np.void, v.dtype.itemsize * v.shape[1]))).ravel()
     first: dict[bytes, int] = {}
     inv = np.fromiter((first.setdefault(k, len(first)) for k in keys.tolist()), np.int32)
     groups = s[np.fromiter(_first_rows(inv, len(first)), np.int64)]
-    g = padded_size(len(groups))
+    g = max(_MIN_GROUPS, padded_size(len(groups)))
     groups = np.concatenate([groups, np.repeat(groups[-1:], g - len(groups), axis=0)])
     return jnp.asarray(groups), jnp.asarray(inv)
 
