@@ -268,10 +268,23 @@ def _fit_general(J, r, s, mag, x, eps) -> _Fit:
     noisy = valid & (s > 0)
     exact = valid & (s == 0)
     rownorm = jnp.max(jnp.abs(J), axis=1)
+    # Noisy rows whitened; exact rows brought to the noisy rows' typical size (their
+    # scale is arbitrary, but a mismatch of many orders would blur the SVD's rank).
+    white = jnp.where(noisy, 1.0 / jnp.sqrt(jnp.where(noisy, s, 1.0)), 0.0)
+    typical = jnp.exp(
+        jnp.sum(
+            jnp.where(
+                noisy & (rownorm > 0),
+                jnp.log(jnp.where(noisy & (rownorm > 0), white * rownorm, 1.0)),
+                0.0,
+            )
+        )
+        / jnp.maximum(jnp.sum(noisy & (rownorm > 0)), 1).astype(J.dtype)
+    )
     rho = jnp.where(
         noisy,
-        1.0 / jnp.sqrt(jnp.where(noisy, s, 1.0)),
-        jnp.where(exact & (rownorm > 0), 1.0 / jnp.where(rownorm > 0, rownorm, 1.0), 0.0),
+        white,
+        jnp.where(exact & (rownorm > 0), typical / jnp.where(rownorm > 0, rownorm, 1.0), 0.0),
     )
     jt = rho[:, None] * J
     colnorm = jnp.sqrt(jnp.sum(jt**2, axis=0))
@@ -368,10 +381,11 @@ def _host_basis(J: np.ndarray, s: np.ndarray, eps: float) -> _Basis:
     s = np.where(valid, s, 0.0)
     noisy = valid & (s > 0)
     rownorm = np.max(np.abs(J), axis=1)
+    white = np.where(noisy, 1 / np.sqrt(np.where(noisy, s, 1)), 0.0)
+    sized = noisy & (rownorm > 0)
+    typical = float(np.exp(np.mean(np.log(white[sized] * rownorm[sized])))) if sized.any() else 1.0
     rho = np.where(
-        noisy,
-        1 / np.sqrt(np.where(noisy, s, 1)),
-        np.where(rownorm > 0, 1 / np.where(rownorm > 0, rownorm, 1), 0),
+        noisy, white, np.where(rownorm > 0, typical / np.where(rownorm > 0, rownorm, 1), 0)
     )
     jt = rho[:, None] * J
     colnorm = np.sqrt((jt**2).sum(0))
