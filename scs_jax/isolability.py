@@ -30,7 +30,7 @@ from .modes.global_ import _jacobian, _rows, _system
 from .modes.one_pass import with_params
 from .suspensions import candidate_masks
 
-__all__ = ["Isolability", "isolability", "linear_isolability"]
+__all__ = ["Isolability", "isolability", "linear_isolability", "linear_suspects"]
 
 NOISE = 1e-6  # "vanishing noise": every σ and √q times this
 PFA = 1e-6  # false alarms are scale-invariant, so P(FA) must be small too
@@ -229,6 +229,21 @@ def _row_values(sys, x, z) -> np.ndarray:
     return np.concatenate([np.asarray(cons, float), np.abs(z)])
 
 
+def _parity_space(J: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """(V, rho): an orthonormal basis [M, p] of the left null space of the scaled
+    Jacobian rho·J·gamma, and the row scales rho. At vanishing noise the rows' σ play no
+    part: rows and columns are scaled to unit size for conditioning only (the subspace
+    relations used here do not depend on it)."""
+    rownorm = np.max(np.abs(J), axis=1)
+    rho = 1 / np.where(rownorm > 0, rownorm, 1)
+    jh = rho[:, None] * J
+    norm = np.linalg.norm(jh, axis=0)
+    jh = jh / np.where(norm > 0, norm, 1)
+    u, sv, _ = np.linalg.svd(jh, full_matrices=True)
+    rank = int(np.sum(sv > tol * max(sv.max(initial=0.0), 1e-300)))
+    return u[:, rank:], rho
+
+
 def linear_isolability(
     model: CompiledModel,
     readings: Array,
@@ -245,22 +260,13 @@ def linear_isolability(
             c: {f: jnp.asarray(v, jnp.float64)[None] for f, v in fs.items()}
             for c, fs in (params or {}).items()
         }
-        _, s, J = _nominal(model, z, params)
+        _, _, J = _nominal(model, z, params)
     sys = _system(model)
-    sd = np.sqrt(np.maximum(s, 0.0))
-    rownorm = np.max(np.abs(J), axis=1)
-    rho = np.where(sd > 0, 1 / np.where(sd > 0, sd, 1), 1 / np.where(rownorm > 0, rownorm, 1))
-    jh = rho[:, None] * J
-    jh = jh / np.where(np.linalg.norm(jh, axis=0) > 0, np.linalg.norm(jh, axis=0), 1)
-    u, sv, _ = np.linalg.svd(jh, full_matrices=True)
-    rank = int(np.sum(sv > tol * max(sv.max(initial=0.0), 1e-300)))
-    V = u[:, rank:]  # the parity space (left null space of J)
+    V, _ = _parity_space(J, tol)
     names, masks = candidate_masks(model, candidates)
 
     def rank_of(rows) -> int:
-        if len(rows) == 0:
-            return 0
-        return int(np.linalg.matrix_rank(V[rows], tol=tol))
+        return int(np.linalg.matrix_rank(V[rows], tol=tol)) if len(rows) else 0
 
     rows_of = [np.flatnonzero(m[sys.row_object]) for m in masks]
     matrix = np.zeros((model.n_objects, len(names)), bool)
@@ -273,3 +279,41 @@ def linear_isolability(
         for j, rc in enumerate(rows_of):
             matrix[o, j] = rank_of(np.union1d(rc, ro)) == rank_of(rc)
     return Isolability(matrix, detectable, model.object_names, names, "linear")
+
+
+def linear_suspects(
+    model: CompiledModel,
+    readings: Array,
+    *,
+    params: Mapping[str, Mapping[str, Any]] | None = None,
+    candidates: str = "singles",
+    tol: float = 1e-6,
+) -> tuple[tuple[str, ...], np.ndarray]:
+    """Candidate names and suspects [batch, n_candidates] of noise-free faulty readings
+    [batch, n_sensors] at the linear limit: with π = Vᵀ r the fault's parity signature
+    (V the left null space of the Jacobian at the unsuspended estimate, r the rows'
+    residuals there), c is a suspect iff π lies in the span of c's rows of V, i.e. some
+    change of c's rows alone explains the whole inconsistency (to `tol` of ‖π‖)."""
+    z = np.asarray(readings, dtype=float)
+    names, masks = candidate_masks(model, candidates)
+    sys = _system(model)
+    out = np.zeros((z.shape[0], len(names)), bool)
+    with jax.enable_x64(True):
+        for b in range(z.shape[0]):
+            p = {
+                c: {f: jnp.asarray(v, jnp.float64)[b : b + 1] for f, v in fs.items()}
+                for c, fs in (params or {}).items()
+            }
+            x, _, J = _nominal(model, z[b], p)
+            m = with_params(model, jax.tree.map(lambda a: a[0], p))
+            r = np.asarray(_rows(m, sys, jnp.asarray(x), jnp.asarray(z[b]))[0])
+            V, rho = _parity_space(J, 1e-9)
+            pi = V.T @ (rho * r)
+            size = np.linalg.norm(pi)
+            for j, mask in enumerate(masks):
+                vc = V[mask[sys.row_object]]  # [k, p]
+                if size == 0 or vc.shape[0] == 0:
+                    continue
+                coef, *_ = np.linalg.lstsq(vc.T, pi, rcond=None)
+                out[b, j] = np.linalg.norm(vc.T @ coef - pi) <= tol * size
+    return names, out

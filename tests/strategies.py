@@ -220,8 +220,9 @@ def _function(w: _World, name: str, node: str) -> None:
 
 def _join(w: _World, name: str) -> str | None:
     """A last component reading two existing nodes: the graph is no longer a tree. With
-    its reverse relations it usually closes a propagation loop (build() rejects it: the
-    error is returned, and the join is kept forward-only); forward-only, it never does."""
+    its reverse relations it usually closes a propagation loop (the one-pass mode would
+    refuse it: build()'s loop message is returned, and the join is kept forward-only);
+    forward-only, it never does."""
     x = [str(n) for n in w.top.choice(w.nodes, 2, replace=False)]
     A = w.par.choice([-1.0, 1.0], (1, 2)) * w.par.uniform(0.3, 2.0, (1, 2))
     b, q, y = w.par.uniform(-1.0, 1.0, 1), np.array([w.q()]), w.new_node()
@@ -231,12 +232,9 @@ def _join(w: _World, name: str) -> str | None:
 
     reverse, loop = bool(w.top.random() < 0.7), None
     if reverse:
-        try:
-            Model([*w.components, Linear(name, x, (y,), A, b, q)]).build()
-        except ValueError as e:
-            if "Propagation loop" not in str(e):
-                raise
-            reverse, loop = False, str(e)
+        built = Model([*w.components, Linear(name, x, (y,), A, b, q)]).build()
+        if built.loop is not None:
+            reverse, loop = False, built.loop
     w.add(Linear(name, x, (y,), A, b, q, reverse=reverse), step)
     return loop
 

@@ -226,7 +226,7 @@ def test_missing_sensor_diagnoses_as_the_model_without_it():
             np.testing.assert_array_equal(x, y)
 
 
-def test_random_joins_that_close_a_loop_are_rejected_by_build():
+def test_random_joins_that_close_a_loop_are_named_by_build():
     loops = [_case(t)[0].loop for t in range(TOPOLOGIES)]
     joins = [
         [c.name for c in _case(t)[0].declared.components if "join" in c.name]
@@ -238,11 +238,11 @@ def test_random_joins_that_close_a_loop_are_rejected_by_build():
             assert loop.startswith("Propagation loop: ") and f"'{join[0]}: " in loop
 
 
-def test_loopy_model_is_rejected_by_build_and_by_the_reference():
+def test_loopy_model_is_refused_by_one_pass_and_by_the_reference():
     sensors = [Sensor("su", "u", 0.1), Sensor("sm", "m", 0.1)]
-    loopy = Model([Gain("g1", "u", "m", k=2.0), Gain("g2", "u", "m", k=3.0)], sensors)
+    loopy = Model([Gain("g1", "u", "m", k=2.0), Gain("g2", "u", "m", k=3.0)], sensors).build()
     with pytest.raises(ValueError, match=r"Propagation loop: .*g1.*g2|Propagation loop: .*g2.*g1"):
-        loopy.build()
+        engine.diagnose(loopy, np.ones((1, 2)))
     # The reference finds the same loop on its own: swap a loop into a built model.
     model = Model(
         [Gain("g1", "u", "m", k=2.0), Gain("g2", "u", "w", k=3.0)],

@@ -197,63 +197,24 @@ def _jacobian(model, sys, x, z):
 # --- statistics under suspensions --------------------------------------------------
 
 
-def _project_out(A: Array, u: Array, tol: Array) -> tuple[Array, Array]:
-    """u minus its projection on the row space of A [k, p], and rank(A) (modified
-    Gram–Schmidt, twice: k is a handful of rows)."""
-    qs, rank = [], jnp.zeros((), jnp.int32)
-    for j in range(A.shape[0]):
-        v = A[j]
-        for _ in range(2):
-            for q in qs:
-                v = v - (q @ v) * q
-        n = jnp.sqrt(v @ v)
-        keep = n > tol
-        q = jnp.where(keep, v / jnp.where(keep, n, 1.0), 0.0)
-        qs.append(q)
-        rank = rank + keep.astype(jnp.int32)
-        u = u - (q @ u) * q
-    return u, rank
-
-
 class _Fit(NamedTuple):
-    """One trial's factorization (arrays of one trial)."""
+    """One trial's factorization (general path; arrays of one trial)."""
 
-    u: Array  # [p] whitened parity vector: D = ‖u‖²
-    bw: Array  # [M, p] rows of the whitened parity basis
+    u: Array  # [M] whitened parity vector: D = ‖u‖²
+    bw: Array  # [M, M] rows of the whitened parity basis (zero columns beyond dof)
     dof: Array
     conflict: Array  # exact rows contradict each other (D = inf)
-    e: Array | None  # [M, M] exact-only parity directions (general path)
-    c: Array | None  # [M] their values (nonzero: a conflict)
     x: Array  # [N] estimate
     residual: Array  # [M] normalized residuals
-    tol: Array  # rank tolerance on rows of bw
-    ctol: Array
-    ok: Array  # False: the fast path cannot represent this trial
 
 
-def _stats(fit: _Fit, rows: Array, table: Array):
-    """(reject, D, dof) under the removal of `rows` [k] (index M = no row)."""
-    pad = lambda a: jnp.concatenate([a, jnp.zeros((1, a.shape[1]), a.dtype)])  # noqa: E731
-    A = pad(fit.bw)[rows]
-    u, conflict = fit.u, fit.conflict
-    if fit.e is not None:
-        # Exact-only parity directions touched by the removal (see the module docstring
-        # of the derivation in docs): a parity vector of the reduced system is Bw a + E b
-        # with (Bw a + E b)_R = 0.
-        er = pad(fit.e)[rows]
-        er_pinv = jnp.linalg.pinv(er)
-        proj = er @ er_pinv
-        u = u - A.T @ (er_pinv.T @ fit.c)
-        A = A - proj @ A
-        left = fit.c - er_pinv @ (er @ fit.c)
-        conflict = jnp.sqrt(left @ left) > fit.ctol
-    res, rank = _project_out(A, u, fit.tol)
-    dof = fit.dof - rank
-    d = jnp.where(conflict, jnp.inf, res @ res)
-    thr = table[jnp.clip(dof - 1, 0, table.shape[0] - 1), 0]
+def _stats(fit: _Fit, table: Array):
+    """(reject, D, dof, threshold) of one fit."""
+    d = jnp.where(fit.conflict, jnp.inf, fit.u @ fit.u)
+    thr = table[jnp.clip(fit.dof - 1, 0, table.shape[0] - 1), 0]
     # NaN never passes as consistent.
-    reject = conflict | ((dof >= 1) & ~(d <= thr))
-    return reject, d, dof, thr
+    reject = fit.conflict | ((fit.dof >= 1) & ~(d <= thr))
+    return reject, d, fit.dof, thr
 
 
 # --- the general per-trial path ----------------------------------------------------
@@ -289,19 +250,19 @@ def _fit_general(J, r, s, mag, x, eps) -> _Fit:
     jt = rho[:, None] * J
     colnorm = jnp.sqrt(jnp.sum(jt**2, axis=0))
     gam = jnp.where(colnorm > 0, 1.0 / jnp.where(colnorm > 0, colnorm, 1.0), 1.0)
-    jh = jt * gam
+    jh = jt * gam[None, :]
     rt = rho * r
     U, S, Wt = jnp.linalg.svd(jh, full_matrices=True)
     Sm = jnp.zeros((m,), J.dtype).at[: min(m, n)].set(S[: min(m, n)])
     tol = max(m, n) * eps * jnp.maximum(S[0], 1e-30)
     in_range = Sm > tol
-    up = U * (~in_range)[None, :]
+    up = U * (~in_range).astype(J.dtype)[None, :]
     noisy_f = noisy.astype(J.dtype)
     C = up.T @ (noisy_f[:, None] * up)
     lam, Q = jnp.linalg.eigh(C)
     pos = lam > m * eps * jnp.maximum(jnp.max(lam), 1.0)
     bw = up @ (Q * jnp.where(pos, 1.0 / jnp.sqrt(jnp.where(pos, lam, 1.0)), 0.0)[None, :])
-    e = up @ (Q * (~pos)[None, :])
+    e = up @ (Q * (~pos).astype(J.dtype)[None, :])
     u = bw.T @ rt
     c = e.T @ rt
     ctol = 1e3 * eps * jnp.maximum(jnp.max(rho * mag), 1e-30)
@@ -310,40 +271,36 @@ def _fit_general(J, r, s, mag, x, eps) -> _Fit:
     fitted = noisy_f * omega
     sinv = jnp.where(in_range[:n], 1.0 / jnp.where(in_range[:n], S, 1.0), 0.0)
     delta = -(Wt.T @ (sinv * (U[:, :n].T @ (rt - fitted))))
-    wr = Wt * in_range[:n, None]
+    wr = Wt * in_range[:n, None].astype(J.dtype)
     observable = jnp.sum(wr**2, axis=0) > 1 - 1e-3
     x_hat = jnp.where(observable, x + gam * delta, jnp.nan)
     leverage = jnp.sum(bw**2, axis=1)
     resid = jnp.where(
         noisy & (leverage > tol), omega / jnp.sqrt(jnp.where(leverage > tol, leverage, 1.0)), 0.0
     )
-    rtol = 1e3 * eps * jnp.maximum(jnp.max(jnp.sqrt(leverage)), 1e-30)
-    return _Fit(
-        u,
-        bw,
-        jnp.sum(pos).astype(jnp.int32),
-        conflict,
-        e,
-        c,
-        x_hat,
-        resid,
-        rtol,
-        ctol,
-        jnp.ones((), bool),
-    )
+    return _Fit(u, bw, jnp.sum(pos).astype(jnp.int32), conflict, x_hat, resid)
 
 
-def _general(model, sys, z, params, iterations, eps) -> _Fit:
+def _general(model, sys, z, params, iterations, eps, rows):
+    """Gauss–Newton to the unsuspended fit; under each mask of `rows` [n_masks, k] the
+    fit again at that linearization with the mask's rows removed (masks as row weights:
+    exact whatever the exact rows, missing readings and exact-only redundancies)."""
     m = with_params(model, params)
     x = _initial(m, sys, z)
-    fit = None
     for step in range(iterations + 1):
         r, s, mag = _rows(m, sys, x, z)
         J = _jacobian(m, sys, x, z)
         fit = _fit_general(J, r, s, mag, x, eps)
         if step < iterations:
             x = jnp.where(jnp.isfinite(fit.x), fit.x, x)
-    return fit
+    if rows is None:
+        return fit, None
+
+    def under(removed):
+        off = jnp.zeros((r.shape[0] + 1,), bool).at[removed].set(True)[:-1]
+        return _fit_general(J, jnp.where(off, jnp.nan, r), s, mag, x, eps)
+
+    return fit, jax.vmap(under)(rows)
 
 
 # --- the fast path: a Jacobian that does not change between trials ---------------
@@ -460,7 +417,7 @@ def _apply(f: _Factor, group, basis, dof, r, s, x0, table, reweigh=None):
     """
     rho, gam, pinv = basis
     g_count = f.T.shape[0]
-    rt = rho * r  # [B, M]
+    rt = rho[None, :] * r  # [B, M]
     if g_count <= _DENSE_GROUPS:
         u = jnp.take_along_axis(jnp.einsum("gpm,bm->bgp", f.T, rt), group[:, None, None], axis=1)[
             :, 0
@@ -477,15 +434,15 @@ def _apply(f: _Factor, group, basis, dof, r, s, x0, table, reweigh=None):
         dm = jnp.maximum(d[:, None] - jnp.sum(proj**2, axis=-1), 0.0)
         dofm = dof - f.rank[group]
         thr = table[jnp.clip(dofm - 1, 0, table.shape[0] - 1), 0]
-        return {"consistent": ~((dofm >= 1) & ~(dm <= thr))}
+        return {"consistent": ~((dofm >= 1) & ~(dm <= thr)), "masked": dm, "masked_dof": dofm}
     if g_count <= _DENSE_GROUPS:
         omega = jnp.take_along_axis(
             jnp.einsum("gpm,bp->bgm", f.T, u), group[:, None, None], axis=1
         )[:, 0]
     else:
         omega = jnp.einsum("bpm,bp->bm", f.T[group], u)
-    st = rho**2 * s
-    x = x0 - gam * ((rt - st * omega) @ pinv.T)
+    st = rho[None, :] ** 2 * s
+    x = x0 - gam[None, :] * ((rt - st * omega) @ pinv.T)
     lev, tol = f.leverage[group], f.tol[group][:, None]
     safe = (st > 0) & (lev > tol)
     resid = jnp.where(safe, omega / jnp.sqrt(jnp.where(safe, lev, 1.0)), 0.0)
@@ -503,7 +460,7 @@ def _apply(f: _Factor, group, basis, dof, r, s, x0, table, reweigh=None):
 def _reweigh(x, x0, model, readings, params, observable):
     model, params = cast(model, readings.dtype), cast(params, readings.dtype)
     sys = _system(model)
-    x = jnp.where(observable, x, x0)
+    x = jnp.where(observable[None, :], x, x0)
     return jax.vmap(lambda z, p, x: _rows(with_params(model, p), sys, x, z)[1])(readings, params, x)
 
 
@@ -762,6 +719,18 @@ class GlobalParity(AbstractMode):
         out, _ = mode._run(model, readings, params, masks, table, place, carry)
         return out["consistent"]
 
+    def statistics(self, model, readings, masks, *, params=None):
+        """(D, dof), [batch, n_masks] each: the whole model's statistic under each
+        suspension mask [n_masks, n_objects] (where `isolate` compares them with the
+        thresholds). Readings [batch, n_sensors]."""
+        from ..engine import _validate_params
+
+        readings = jnp.asarray(readings)
+        p = _validate_params(model, params, readings.shape[0])
+        table = jnp.zeros((1, 1), readings.dtype)
+        out, _ = self._run(model, readings, p, np.asarray(masks, bool), table, lambda t: t)
+        return out["masked"], out["masked_dof"]
+
 
 class _Carry(NamedTuple):
     """What isolation reuses from detection: the host factorization, which trials the
@@ -806,21 +775,21 @@ def _first_rows(inv: np.ndarray, n: int):
     return rows[:n]
 
 
-def _outputs(model, sys, fit, rows, table):
-    reject, d, dof, thr = _stats(fit, jnp.full((1,), sys.n_rows, jnp.int32), table)
-    res = {
+def _outputs(fit: _Fit, masked: _Fit | None, table):
+    ok = jnp.ones((), bool)
+    if masked is not None:
+        rej, d, dof, _ = jax.vmap(lambda f: _stats(f, table))(masked)
+        return {"consistent": ~rej, "masked": d, "masked_dof": dof, "ok": ok}
+    reject, d, dof, thr = _stats(fit, table)
+    return {
         "reject": reject,
         "statistic": d,
         "dof": dof,
         "threshold": thr,
         "estimate": fit.x,
         "residual": fit.residual,
-        "ok": fit.ok,
+        "ok": ok,
     }
-    if rows is not None:
-        rej = jax.vmap(lambda r: _stats(fit, r, table)[0])(rows)
-        res = {"consistent": ~rej, "ok": fit.ok}
-    return res
 
 
 @eqx.filter_jit
@@ -829,7 +798,7 @@ def _general_kernel(model, iterations, eps, readings, params, rows, table):
     sys = _system(model)
 
     def trial(z, p):
-        return _outputs(model, sys, _general(model, sys, z, p, iterations, eps), rows, table)
+        return _outputs(*_general(model, sys, z, p, iterations, eps, rows), table)
 
     return jax.vmap(trial)(readings, params)
 
