@@ -14,6 +14,10 @@ from .engine import Diagnosis as Diagnosis
 from .engine import NodeStats as NodeStats
 from .engine import detect as detect
 from .engine import diagnose as diagnose
+from .isolability import Isolability as Isolability
+from .isolability import isolability as isolability
+from .isolability import linear_isolability as linear_isolability
+from .isolability import linear_suspects as linear_suspects
 from .model import AbstractComponent as AbstractComponent
 from .model import Adder as Adder
 from .model import CompiledModel as CompiledModel
@@ -24,6 +28,9 @@ from .model import Linear as Linear
 from .model import Model as Model
 from .model import Relation as Relation
 from .model import Sensor as Sensor
+from .modes import AbstractMode as AbstractMode
+from .modes import GlobalParity as GlobalParity
+from .modes import OnePass as OnePass
 from .suspensions import candidate_masks as candidate_masks
 
 __version__ = "0.1.0"

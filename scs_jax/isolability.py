@@ -145,15 +145,30 @@ def _wrapped(model: CompiledModel, params, noise: float) -> CompiledModel:
 
 def _nominal(model, readings, params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """x (global WLS of the nominal readings), row variances and J [M, N] there."""
+    x, r, s, J = _linearized(model, jnp.asarray(readings)[None], params)
+    return x[0], s[0], J[0]
+
+
+def _linearized(model, z, params):
+    """Per trial of z [B, n_sensors]: the global WLS estimate x [B, N] (0 where
+    unobservable), the rows' residuals r and variances s [B, M] and J [B, M, N] there."""
     from .engine import diagnose
 
-    z = jnp.asarray(readings)[None]
     d = diagnose(model, z, mode="global", candidates=[model.object_names[0]], params=params)
-    x = jnp.where(jnp.isfinite(d.estimate[0]), d.estimate[0], 0.0)
+    x = jnp.where(jnp.isfinite(d.estimate), d.estimate, 0.0)
+    return tuple(np.asarray(a) for a in (x, *_rows_and_jacobian(model, z, params, x)))
+
+
+@eqx.filter_jit
+def _rows_and_jacobian(model, z, params, x):
     sys = _system(model)
-    m = with_params(model, jax.tree.map(lambda a: jnp.asarray(a)[0], params or {}))
-    r, s, _ = _rows(m, sys, x, z[0])
-    return np.asarray(x), np.asarray(s), np.asarray(_jacobian(m, sys, x, z[0]))
+
+    def one(z, p, x):
+        m = with_params(model, p)
+        r, s, _ = _rows(m, sys, x, z)
+        return r, s, _jacobian(m, sys, x, z)
+
+    return jax.vmap(one)(z, params, x)
 
 
 def isolability(
@@ -299,21 +314,20 @@ def linear_suspects(
     sys = _system(model)
     out = np.zeros((z.shape[0], len(names)), bool)
     with jax.enable_x64(True):
-        for b in range(z.shape[0]):
-            p = {
-                c: {f: jnp.asarray(v, jnp.float64)[b : b + 1] for f, v in fs.items()}
-                for c, fs in (params or {}).items()
-            }
-            x, _, J = _nominal(model, z[b], p)
-            m = with_params(model, jax.tree.map(lambda a: a[0], p))
-            r = np.asarray(_rows(m, sys, jnp.asarray(x), jnp.asarray(z[b]))[0])
-            V, rho = _parity_space(J, 1e-9)
-            pi = V.T @ (rho * r)
-            size = np.linalg.norm(pi)
-            for j, mask in enumerate(masks):
-                vc = V[mask[sys.row_object]]  # [k, p]
-                if size == 0 or vc.shape[0] == 0:
-                    continue
-                coef, *_ = np.linalg.lstsq(vc.T, pi, rcond=None)
-                out[b, j] = np.linalg.norm(vc.T @ coef - pi) <= tol * size
+        p = {
+            c: {f: jnp.asarray(v, jnp.float64) for f, v in fs.items()}
+            for c, fs in (params or {}).items()
+        }
+        xs, rs, _, Js = _linearized(model, jnp.asarray(z, jnp.float64), p)
+    rows_of = [mask[sys.row_object] for mask in masks]
+    for b in range(z.shape[0]):
+        V, rho = _parity_space(Js[b], 1e-9)
+        pi = V.T @ (rho * rs[b])
+        size = np.linalg.norm(pi)
+        for j, rows in enumerate(rows_of):
+            vc = V[rows]  # [k, p]
+            if size == 0 or vc.shape[0] == 0:
+                continue
+            coef, *_ = np.linalg.lstsq(vc.T, pi, rcond=None)
+            out[b, j] = np.linalg.norm(vc.T @ coef - pi) <= tol * size
     return names, out

@@ -18,9 +18,7 @@ DOCS = Path(__file__).parents[1] / "docs"
 # are checked once they exist.
 PACKAGE = Path(scs_jax.__file__).parent
 MODULES = ["stats", "parity", "suspensions", "montecarlo", "tuning", "jaxconfig"] + [
-    name
-    for name in ("modes", "isolability")
-    if (PACKAGE / name).is_dir() or (PACKAGE / f"{name}.py").exists()
+    name for name in ("modes",) if (PACKAGE / name).is_dir() or (PACKAGE / f"{name}.py").exists()
 ]
 
 

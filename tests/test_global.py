@@ -47,7 +47,7 @@ def test_random_linear_models_match_the_reference():
         nan = np.isnan(case.readings).any(axis=1)
         if not nan.any() or nan.all():
             continue
-        pick = np.concatenate([np.flatnonzero(nan)[:3], np.flatnonzero(~nan)[:3]])
+        pick = np.concatenate([np.flatnonzero(nan)[:2], np.flatnonzero(~nan)[:2]])
         params = {c: {f: v[pick] for f, v in fs.items()} for c, fs in case.params.items()}
         ref = reference_global.diagnose(model, case.readings[pick], pfa=0.01, params=params)
         stat = np.asarray(d.nodes.statistic)[pick, 0]

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._components import AbstractComponent, Relation
+from ._components import AbstractComponent, Relation, explain_trace_error
 
 __all__ = ["CompiledModel", "Group", "Model", "RelationSpec", "Sensor"]
 
@@ -148,7 +148,9 @@ def _check_scalar_fn(label: str, fn, n: int, what: str) -> None:
     try:
         out = jax.eval_shape(fn, *args)
     except Exception as e:  # the user's function failed on scalar inputs
-        raise ValueError(f"Relation {label!r}: its {what} failed on {n} scalar inputs: {e}") from e
+        raise ValueError(
+            f"Relation {label!r}: its {what} failed on {n} scalar inputs: {explain_trace_error(e)}"
+        ) from e
     if not hasattr(out, "shape") or out.shape != ():
         shape = getattr(out, "shape", type(out).__name__)
         raise ValueError(
