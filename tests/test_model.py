@@ -4,9 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from scs_jax.engine import diagnose
-
-from scs_jax.engine import propagate
+from scs_jax.engine import diagnose, propagate
 from scs_jax.model import Adder, Function, Gain, Group, Linear, Model, Relation, Sensor
 
 
