@@ -28,6 +28,7 @@ from .model import Linear as Linear
 from .model import Model as Model
 from .model import Relation as Relation
 from .model import Sensor as Sensor
+from .model import SharedReadingWarning as SharedReadingWarning
 from .modes import AbstractMode as AbstractMode
 from .modes import GlobalParity as GlobalParity
 from .modes import OnePass as OnePass

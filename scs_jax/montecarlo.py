@@ -43,7 +43,7 @@ try:
 except ImportError:  # not POSIX: sweeps take no lock
     fcntl = None
 
-__all__ = ["Tally", "Trials", "metrics", "run", "sweep", "tally", "wilson"]
+__all__ = ["Tally", "Trials", "false_alarms", "metrics", "run", "sweep", "tally", "wilson"]
 
 
 class Trials(NamedTuple):
@@ -116,6 +116,45 @@ def wilson(k: int, n: int, level: float = 0.95) -> tuple[float, float, float]:
     half = z * math.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / denom
     # Clamp: rounding can put a bound a hair past p when k = 0 or k = n.
     return (p, min(p, max(0.0, centre - half)), max(p, min(1.0, centre + half)))
+
+
+def false_alarms(
+    model: CompiledModel,
+    readings,
+    *,
+    pfa: float = 0.01,
+    mode: Any = "one_pass",
+    level: float = 0.95,
+    params: Mapping[str, Mapping[str, Any]] | None = None,
+) -> list[dict]:
+    """Each test's rejection rate on nominal readings [n, n_sensors] against the P(FA)
+    it was asked for: one row per test (one-pass: the tested nodes; global: the model)
+    with `rate`, its Wilson interval `lo`/`hi`, `requested`, and `consistent` (the
+    requested P(FA) lies in the interval). A node whose values share a reading
+    (`CompiledModel.lint`) shows up here as an excess."""
+    from .engine import detect, resolve_mode
+
+    stats = detect(model, readings, pfa=pfa, mode=mode, params=params)
+    reject, dof = np.asarray(stats.reject), np.asarray(stats.dof)
+    names = resolve_mode(mode).test_names(model)
+    n = reject.shape[0]
+    rows = []
+    for j, name in enumerate(names):
+        if not np.any(dof[:, j] >= 1):
+            continue  # never tested
+        p, lo, hi = wilson(int(reject[:, j].sum()), n, level)
+        rows.append(
+            {
+                "test": name,
+                "rate": p,
+                "lo": lo,
+                "hi": hi,
+                "requested": float(pfa),
+                "consistent": bool(lo <= pfa <= hi),
+                "trials": n,
+            }
+        )
+    return rows
 
 
 def metrics(t: Tally, *, c1: float = 1.0, c2: float = 1.0, level: float = 0.95) -> dict:

@@ -10,3 +10,4 @@ from ._model import CompiledModel as CompiledModel
 from ._model import Group as Group
 from ._model import Model as Model
 from ._model import Sensor as Sensor
+from ._model import SharedReadingWarning as SharedReadingWarning

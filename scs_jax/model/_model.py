@@ -9,6 +9,7 @@ and compiles the message schedule of DESIGN.md's semantics. Nothing here is trac
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -18,8 +19,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._components import AbstractComponent, Relation, explain_trace_error
+from ._lint import shared_readings
 
-__all__ = ["CompiledModel", "Group", "Model", "RelationSpec", "Sensor"]
+__all__ = ["CompiledModel", "Group", "Model", "RelationSpec", "Sensor", "SharedReadingWarning"]
+
+
+class SharedReadingWarning(UserWarning):
+    """A node's values share a reading: the one-pass test there over-alarms."""
 
 
 class Sensor(NamedTuple):
@@ -118,6 +124,12 @@ class CompiledModel(eqx.Module):
             f"Unknown candidate {name!r}: name a component, sensor or group of the model "
             f"({len(self.candidate_names)} known, e.g. {list(self.candidate_names[:5])})."
         )
+
+    def lint(self) -> list[str]:
+        """Warnings for the one-pass mode: nodes whose values share a reading through
+        several paths (correlated values, so the node's false-alarm rate exceeds its
+        P(FA); `build` warns of the certain ones with `SharedReadingWarning`)."""
+        return [r.message() for r in shared_readings(self)]
 
     def with_sigma(self, **sigmas: float) -> CompiledModel:
         """A copy with some sensors' σ replaced, by sensor name."""
@@ -305,7 +317,7 @@ class Model:
             for v in range(len(node_names))
         )
         param_fields = tuple(tuple(f for f, leaf in _array_fields(c)) for c in comps)
-        return CompiledModel(
+        compiled = CompiledModel(
             components=comps,
             sensor_sigma=jnp.asarray([s.sigma for s in sensors], dtype=float),
             node_names=node_names,
@@ -319,6 +331,10 @@ class Model:
             param_fields=param_fields,
             loop=loop,
         )
+        for shared in shared_readings(compiled):
+            if shared.certain:
+                warnings.warn(shared.message(), SharedReadingWarning, stacklevel=2)
+        return compiled
 
 
 def _arrayify(x):
