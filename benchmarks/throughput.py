@@ -48,6 +48,42 @@ def _faulty_readings(n: int, dtype):
     return p, np.asarray(sim.readings)[:n]
 
 
+def _modes(n: int, pfa: float, repeat: int) -> dict:
+    """One-pass vs global mode, same faulty trials, float32, singles + groups, `diagnose`
+    end to end, in this run; compile = first call minus the best later call (the
+    persistent cache is off). The global mode's suspects are compared with the plain
+    NumPy reference (`scs_jax.reference_global`) on a few float64 trials."""
+    from scs_jax import diagnose, reference_global
+    from scs_jax.apps.spacecraft.model import spacecraft_model
+
+    p, readings = _faulty_readings(n, jnp.float32)
+    model = spacecraft_model(p)
+    r32 = jnp.asarray(readings)
+    out = {"batch": n, "dtype": "float32", "candidates": "singles+groups"}
+    for mode in ("one_pass", "global"):
+        compile_s, run_s = _time(
+            lambda m=mode: diagnose(model, r32, pfa=pfa, mode=m).suspects, repeat
+        )
+        d = diagnose(model, r32, pfa=pfa, mode=mode)
+        out[mode] = {
+            "compile_s": compile_s,
+            "run_s": run_s,
+            "diagnoses_per_s": n / run_s,
+            "detected": float(np.mean(d.detected)),
+            "mean_suspects": float(np.asarray(d.suspects).sum(1)[np.asarray(d.detected)].mean()),
+        }
+    few = np.asarray(readings[:: max(1, n // 4)][:4], dtype=float)
+    d64 = diagnose(model, jnp.asarray(few, jnp.float64), pfa=pfa, mode="global")
+    ref = reference_global.diagnose(model, few, pfa=pfa)
+    out["global"]["reference_agrees_float64"] = bool(
+        np.array_equal(np.asarray(d64.suspects), ref.suspects)
+    )
+    out["global_vs_one_pass_speed"] = (
+        out["global"]["diagnoses_per_s"] / out["one_pass"]["diagnoses_per_s"]
+    )
+    return out
+
+
 def _time(fn, repeat: int) -> tuple[float, float]:
     """(compile_s, run_s): first call minus the best of `repeat` later calls, and that best."""
     t0 = time.perf_counter()
@@ -101,6 +137,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--ref-trials", type=int, default=None)
     ap.add_argument("--out", default=None, help="write the JSON here too")
+    ap.add_argument(
+        "--modes-only", action="store_true", help="only the mode axis (one-pass vs global)"
+    )
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     jax.config.update("jax_enable_compilation_cache", False)  # honest compile times
@@ -114,6 +153,14 @@ def main(argv=None) -> dict:
         return rec
 
     head = 1000 if args.quick else 10_000
+    modes = log({"modes": _modes(head, pfa=0.003, repeat=args.repeat)})["modes"]
+    if args.modes_only:
+        out = {"machine": _machine(), "modes": modes, "peak_rss_mb": _peak_rss_mb()}
+        print(json.dumps(out, indent=1))
+        if args.out:
+            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.out).write_text(json.dumps(out, indent=1))
+        return out
     batches = [1, 100, 1000] if args.quick else [1, 100, 1000, 10_000, 100_000]
     ref_trials = args.ref_trials or (5 if args.quick else 20)
     pfa = 0.003
@@ -239,6 +286,7 @@ def main(argv=None) -> dict:
         "pairs_compile_s": pair_compile,
         "compile_s": compile_s,
         "peak_rss_mb": _peak_rss_mb(),
+        "modes": modes,
         "changes": changes,
         "runs": runs,
     }

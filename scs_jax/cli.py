@@ -58,6 +58,9 @@ STUDIES = {
 }
 
 
+MODE_STUDIES = ("fig21", "fig22", "noise_free")
+
+
 def _study(name: str):
     module, fn, _ = STUDIES[name]
     return getattr(importlib.import_module(module), fn)
@@ -92,7 +95,16 @@ def main(argv=None) -> int:
     r.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
     r.add_argument("--out", default="results", help="output directory (default results)")
     r.add_argument("--quick", action="store_true", help="small trial counts (CI)")
+    r.add_argument(
+        "--mode",
+        choices=["one_pass", "global"],
+        default="one_pass",
+        help="consistency mode for the studies that take one (fig21, fig22, noise_free); "
+        "default one_pass, the thesis's method",
+    )
     args = parser.parse_args(argv)
+    if getattr(args, "mode", "one_pass") != "one_pass" and args.study not in MODE_STUDIES:
+        parser.error(f"--mode applies to {', '.join(MODE_STUDIES)}; not to {args.study}")
     if getattr(args, "trials", None) is not None and args.trials < 1:
         parser.error(f"--trials must be >= 1; got {args.trials}")
 
@@ -107,7 +119,10 @@ def main(argv=None) -> int:
     names = list(STUDIES) if args.study == "all" else [args.study]
     out = Path(args.out)
     for name in names:
-        result, text = _study(name)(out, trials=args.trials, seed=args.seed, quick=args.quick)
+        extra = {"mode": args.mode} if args.mode != "one_pass" else {}
+        result, text = _study(name)(
+            out, trials=args.trials, seed=args.seed, quick=args.quick, **extra
+        )
         print(text)
         path = out / f"{name}.json"
         if not path.exists():

@@ -542,7 +542,13 @@ def _sampler64(model: CompiledModel, params: SpacecraftParams, faults: F.Faults)
 
 
 def _isolation_point(
-    model: CompiledModel, sample, trials: int, seed: int, pfa: float, thruster: str
+    model: CompiledModel,
+    sample,
+    trials: int,
+    seed: int,
+    pfa: float,
+    thruster: str,
+    mode: str = "one_pass",
 ) -> dict[str, Any]:
     """Metrics of one Fig. 21 point, plus the suspect-set statistics `Tally` lacks."""
     names, masks = candidate_masks(model, "singles")
@@ -552,7 +558,8 @@ def _isolation_point(
     minimal = np.isin(np.array(names), minimal_set)
     total = Tally()
     det, n_sus, correct, single, exact = [], [], [], [], []
-    for diag, faulty in _chunks(model, sample, trials, seed=seed, chunk=FIG21_CHUNK, pfa=pfa):
+    chunks = _chunks(model, sample, trials, seed=seed, chunk=FIG21_CHUNK, pfa=pfa, mode=mode)
+    for diag, faulty in chunks:
         total = total.merge(tally(diag, faulty, masks))
         sus = np.asarray(diag.suspects)
         covers = ~np.any(faulty[:, None, :] & ~masks[None, :, :], axis=2)
@@ -596,8 +603,12 @@ def fig21(
     snrs: Sequence[float] = FIG21_SNRS,
     thruster: int = FIG21_THRUSTER,
     pfa: float = FIG21_PFA,
+    mode: str = "one_pass",
 ) -> tuple[dict[str, Any], str]:
     """Degrading temperature sensors and the thruster superstructure (§4.4.2, Fig. 21).
+
+    `mode`: "one_pass" (the thesis's method, default) or "global" (the whole model's
+    parity test at the same P(FA), now one test for the whole model).
 
     Thruster `thruster` (5) stuck off, all thrusters commanded ON, node P(FA) `pfa`
     (0.003), `trials` faulty trials per point (1000; quick 200), float64. SNR = (Ton − Toff)/σ_T:
@@ -625,7 +636,7 @@ def fig21(
         no_t = spacecraft_model(base, temperature_sensors=False)
         # The no-sensor line: the Fig. 17 model (temperature readings are not read).
         no_sensor = _isolation_point(
-            no_t, _sampler64(no_t, base, faults), trials, _point_seed(seed, 0), pfa, name
+            no_t, _sampler64(no_t, base, faults), trials, _point_seed(seed, 0), pfa, name, mode
         )
         no_sensor["expected_extra_approx"] = stuck_off_expected_extra(0.0, pfa)
         with_t = spacecraft_model(base)
@@ -640,7 +651,9 @@ def fig21(
                 p = base.replace(temp_sd=sd)
                 model = with_t.with_sigma(**{f"temp_{k}": sd for k in range(1, N_THRUSTERS + 1)})
                 sample = _sampler64(model, p, faults)
-                point = _isolation_point(model, sample, trials, _point_seed(seed, i), pfa, name)
+                point = _isolation_point(
+                    model, sample, trials, _point_seed(seed, i), pfa, name, mode
+                )
                 point["expected_extra_approx"] = stuck_off_expected_extra(snr, pfa)
                 model_name = "fig16"
             points.append(
@@ -654,6 +667,7 @@ def fig21(
             )
     report = {
         "study": "fig21",
+        "mode": mode,
         "thruster": name,
         "pfa": pfa,
         "trials": trials,
@@ -883,8 +897,12 @@ def noise_free(
     quick: bool = False,
     scale: float = NOISE_FREE_SCALE,
     pfa: float = NOISE_FREE_PFA,
+    mode: str = "one_pass",
 ) -> tuple[dict[str, Any], str]:
     """Every single fault at tiny noise: suspect sets of the Fig. 16 and Fig. 17 models.
+
+    `mode` "global" gives the whole model's parity test: the linear-algebraic limit
+    (`scs_jax.linear_suspects`, tested case by case).
 
     Thesis §4.4: "We first validated the code by running a fault scenario for each
     component and sensor at very high signal-to-noise ratios". Every σ of the thesis
@@ -911,6 +929,7 @@ def noise_free(
     )
     report: dict[str, Any] = {
         "study": "noise_free",
+        "mode": mode,
         "scale": scale,
         "pfa": pfa,
         "trials_per_fault": trials,
@@ -925,7 +944,7 @@ def noise_free(
             names, masks = candidate_masks(model, "singles")
             sus, det, faulty = [], [], []
             for diag, fy in _chunks(
-                model, sample, len(rows), seed=seed, chunk=NOISE_FREE_CHUNK, pfa=pfa
+                model, sample, len(rows), seed=seed, chunk=NOISE_FREE_CHUNK, pfa=pfa, mode=mode
             ):
                 sus.append(np.asarray(diag.suspects))
                 det.append(np.asarray(diag.detected))

@@ -287,12 +287,22 @@ def _diagnostics(
 
 
 def _roc_series(
-    model, sim_params, bias, pfas, trials, seed, *, expected_params, gps_to_accel, sensor="accel_x"
+    model,
+    sim_params,
+    bias,
+    pfas,
+    trials,
+    seed,
+    *,
+    expected_params,
+    gps_to_accel,
+    sensor="accel_x",
+    mode="one_pass",
 ) -> list[dict]:
     sample = sampler(model, sim_params, _fault_batch(sim_params, trials, sensor, bias))
     out = []
     for p in pfas:
-        m = _score(model, sample, trials, seed, pfa=p)
+        m = _score(model, sample, trials, seed, pfa=p, mode=mode)
         out.append(
             {"node_pfa": p, **m, "expected": _expected(expected_params, bias, p, gps_to_accel)}
         )
@@ -411,8 +421,12 @@ def fig22(
     gps_to_accel: bool = True,
     variants: bool | None = None,
     diagnostic_pfa: float = 1e-3,
+    mode: str = "one_pass",
 ) -> tuple[dict, str]:
     """Figs. 22–23: x-accelerometer bias 9 × 0.00212 m/s², MIMU vs LN200 accelerometers.
+
+    `mode` "global": the whole model's parity test; the ROC's P(FA) axis is then that
+    one test's P(FA), and the per-node diagnostics are left out.
 
     ROC over the node P(FA) `pfas` (default `DEFAULT_PFAS`; quick: `QUICK_PFAS` and 100
     + 100 trials). Both IMUs use the same trial keys. `variants` (default: not quick)
@@ -436,12 +450,16 @@ def fig22(
                 seed,
                 expected_params=params,
                 gps_to_accel=g,
+                mode=mode,
             )
             res["points"] += [{"imu": imu, "accel_sd": sd, **p} for p in pts]
             claim = THESIS_FIG22[imu] if "claim" in THESIS_FIG22[imu] else None
             res[imu] = {"accel_sd": sd, "bias_over_sd": FIG22_BIAS / sd, **_roc_summary(pts, claim)}
+            res.setdefault("diagnostics", {})
+            if mode != "one_pass":
+                continue
             sample = sampler(model, params, _fault_batch(params, trials, "accel_x", FIG22_BIAS))
-            res.setdefault("diagnostics", {})[imu] = {
+            res["diagnostics"][imu] = {
                 "node_pfa": diagnostic_pfa,
                 **_diagnostics(model, sample, trials, seed, "accel_x", pfa=diagnostic_pfa),
             }
@@ -461,6 +479,7 @@ def fig22(
             "node_pfas": list(pfas),
             "gps_to_accel": gps_to_accel,
             "dtype": "float32",
+            "mode": mode,
         },
         "diagnostics": main["diagnostics"],
         "variants": {},
@@ -487,7 +506,7 @@ def _fig22_text(r: dict) -> str:
         )
     for imu in ("mimu", "ln200"):
         lines.append(_summary_line(imu.upper(), r[imu], r["thesis"][imu]))
-    for imu in ("mimu", "ln200"):
+    for imu in r["diagnostics"]:
         lines += _diag_lines(
             f"{imu.upper()} at node P(FA) {r['diagnostics'][imu]['node_pfa']}",
             r["diagnostics"][imu],
