@@ -61,7 +61,7 @@ import optax
 from jax import Array
 
 from .consistency import AbstractConsistencyTest, ChiSquare, FixedThreshold
-from .engine import detect, diagnose
+from .engine import detect, diagnose, resolve_mode
 from .model import CompiledModel
 from .montecarlo import Tally, Trials, _chunks, _count, _seed, metrics, tally, wilson
 from .stats import chi2_threshold, optimal_pfa
@@ -162,8 +162,12 @@ def trial_stats(
     seed: int,
     test: AbstractConsistencyTest | None = None,
     chunk_size: int = 8192,
+    consistency_mode: str | Any = "one_pass",
 ) -> TrialStats:
     """Detect (no isolation) `len(mode)` sampled trials and keep their node statistics.
+
+    `consistency_mode` ("one_pass" or "global", as `diagnose(mode=...)`): in the global
+    mode there is one test, the whole model, so the tuner tunes one P(FA).
 
     Args:
         sampler: `sampler(keys, index) -> Trials` (as for `montecarlo.run`); trial t
@@ -182,10 +186,14 @@ def trial_stats(
     if mode.ndim != 1 or mode.size == 0 or not np.issubdtype(mode.dtype, np.integer):
         raise ValueError(f"mode must be a non-empty 1-D integer array [n_trials]; got {mode!r}.")
     test = ChiSquare(0.01) if test is None else test
+    checking = resolve_mode(consistency_mode)
+    tests = checking.test_names(model)
     stat, dof = [], []
 
     def run(trials, n):
-        nodes = detect(model, trials.readings, test=test, params=trials.params)
+        nodes = detect(
+            model, trials.readings, test=test, params=trials.params, mode=consistency_mode
+        )
         return np.asarray(nodes.statistic)[:n], np.asarray(nodes.dof)[:n]
 
     for _, _, (s, d) in _sample_chunks(model, sampler, len(mode), seed, chunk_size, run):
@@ -196,7 +204,7 @@ def trial_stats(
     if bad.any():
         t, i = (int(x[0]) for x in np.nonzero(bad))
         raise ValueError(
-            f"trial_stats: the statistic of node {model.node_names[i]!r} is NaN in trial {t} "
+            f"trial_stats: the statistic of test {tests[i]!r} is NaN in trial {t} "
             f"(dof {dof[t, i]}; {int(bad.sum())} NaN statistics in all): the engine could not "
             "test the node there, e.g. the sampler's readings are so large that their "
             "squares overflow. A NaN never rejects, so it would count as a miss; make the "
@@ -206,7 +214,7 @@ def trial_stats(
         jnp.asarray(stat),
         jnp.asarray(dof),
         jnp.asarray(mode, jnp.int32),
-        max(model.max_dof, 1),
+        max(checking.max_dof(model), 1),
     )
 
 
@@ -1047,6 +1055,7 @@ def evaluate(
     c1: float = 1.0,
     c2: float = 1.0,
     level: float = 0.95,
+    consistency_mode: str | Any = "one_pass",
 ) -> Evaluation:
     """Score `test` with hard thresholds on `len(mode)` fresh trials (seed: use one the
     tuning never saw): `diagnose` (or `detect` when `isolate=False`) in fixed-shape chunks.
@@ -1069,10 +1078,17 @@ def evaluate(
     def run(trials, n):
         if isolate:
             diag = diagnose(
-                model, trials.readings, test=test, params=trials.params, candidates=candidates
+                model,
+                trials.readings,
+                test=test,
+                params=trials.params,
+                candidates=candidates,
+                mode=consistency_mode,
             )
         else:
-            nodes = detect(model, trials.readings, test=test, params=trials.params)
+            nodes = detect(
+                model, trials.readings, test=test, params=trials.params, mode=consistency_mode
+            )
             det = jnp.any(nodes.reject, axis=-1)
             diag = _DetectOnly(det)
         return jax.tree.map(lambda a: np.asarray(a)[:n], diag), np.asarray(trials.faulty)[:n]

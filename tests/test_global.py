@@ -272,3 +272,49 @@ def test_spacecraft_noise_free_faults_reach_the_linear_limit():
                 "cmd_8",
                 "cmd_11",
             ]
+
+
+def test_tuning_in_the_global_mode_tunes_one_pfa():
+    """trial_stats(consistency_mode="global") keeps the whole model's statistic (one
+    column, dof up to rows − rank), tune returns one P(FA), and evaluate scores it with
+    the global mode's diagnose."""
+    from scs_jax import tuning as tu
+    from scs_jax.montecarlo import Trials
+
+    model = _chain()
+    gains = np.cumprod([1.0, 1.0, 1.5, 2.0])
+    sd = 0.1 * np.arange(1, 5)
+
+    def sample(keys, index):
+        rng = np.random.default_rng(int(index[0]))
+        z = rng.uniform(0.5, 2.0, (index.size, 1)) * gains + rng.normal(size=(index.size, 4)) * sd
+        fault = index % 2 == 1
+        z[fault, 2] += 3.0  # 10 σ of s2
+        faulty = np.zeros((index.size, model.n_objects), bool)
+        faulty[fault, model.object_names.index("s2")] = True
+        return Trials(z, faulty)
+
+    modes = np.where(np.arange(400) % 2 == 1, 0, -1)
+    stats = tu.trial_stats(model, sample, modes, seed=0, chunk_size=200, consistency_mode="global")
+    assert stats.statistic.shape == (400, 1) and set(np.asarray(stats.dof)[:, 0]) == {3}
+    direct = scs.detect(model, sample(None, np.arange(200)).readings, mode="global")
+    np.testing.assert_allclose(stats.statistic[:200, 0], direct.statistic[:, 0], rtol=1e-12)
+    res = tu.tune(stats, [1.0], steps=20)
+    assert res.values.shape == (1,) and 0 < float(res.values[0]) < 1
+    ev = tu.evaluate(
+        model,
+        sample,
+        modes,
+        test=res.test,
+        weights=[1.0],
+        seed=1,
+        chunk_size=200,
+        consistency_mode="global",
+    )
+    # The bias is 10 σ of s2: detected in nearly every faulty trial, and isolated with
+    # s2 among the suspects; the nominal trials alarm near the tuned P(FA).
+    z = np.concatenate([sample(None, np.arange(k, k + 200)).readings for k in (0, 200)])
+    np.testing.assert_array_equal(
+        ev.detected, scs.diagnose(model, z, test=res.test, mode="global").detected
+    )
+    assert ev.metrics["pmd"][0] < 0.05 and ev.metrics["correct_isolation_detected"][0] > 0.95
