@@ -17,6 +17,7 @@ from strategies import random_case
 from scs_jax import engine, lanes, planned
 from scs_jax.consistency import ChiSquare
 from scs_jax.examples import adder_gains, adder_gains_readings
+from scs_jax.modes import one_pass
 from scs_jax.suspensions import candidate_masks
 
 
@@ -117,7 +118,7 @@ def test_auto_uses_the_planned_kernel_from_4096_isolated_trials(monkeypatch):
     model = adder_gains(sigma=0.1)
     calls = []
     real = planned.isolate
-    monkeypatch.setattr(engine, "_isolate_planned", lambda *a, **k: calls.append(1) or real(*a))
+    monkeypatch.setattr(one_pass, "_isolate_planned", lambda *a, **k: calls.append(1) or real(*a))
     rng = np.random.default_rng(0)
     r = adder_gains_readings(0.0).repeat(4096, 0) + rng.normal(0, 0.1, (4096, 5))
     a = engine.diagnose(model, r, pfa=0.01)
@@ -132,8 +133,8 @@ def test_auto_keeps_the_vmap_kernel_when_the_planned_one_is_too_big(monkeypatch)
     # A long chain with sensors everywhere unrolls O(n²) work per planned kernel
     # (any missing reading lets a change travel on): "auto" must not compile that.
     model = adder_gains(sigma=0.1)
-    monkeypatch.setattr(engine, "_PLANNED_MAX_UNITS", 1)
-    monkeypatch.setattr(engine, "_isolate_planned", lambda *a, **k: pytest.fail("planned"))
+    monkeypatch.setattr(one_pass, "_PLANNED_MAX_UNITS", 1)
+    monkeypatch.setattr(one_pass, "_isolate_planned", lambda *a, **k: pytest.fail("planned"))
     rng = np.random.default_rng(1)
     r = adder_gains_readings(0.0).repeat(4096, 0) + rng.normal(0, 0.1, (4096, 5))
     assert bool(np.all(engine.diagnose(model, r, pfa=0.01).detected))
