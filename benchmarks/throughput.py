@@ -53,7 +53,7 @@ def _modes(n: int, pfa: float, repeat: int) -> dict:
     end to end, in this run; compile = first call minus the best later call (the
     persistent cache is off). The global mode's suspects are compared with the plain
     NumPy reference (`scs_jax.reference_global`) on a few float64 trials."""
-    from scs_jax import diagnose, reference_global
+    from scs_jax import GlobalParity, diagnose, reference_global
     from scs_jax.apps.spacecraft.model import spacecraft_model
 
     p, readings = _faulty_readings(n, jnp.float32)
@@ -72,6 +72,17 @@ def _modes(n: int, pfa: float, repeat: int) -> dict:
             "detected": float(np.mean(d.detected)),
             "mean_suspects": float(np.asarray(d.suspects).sum(1)[np.asarray(d.detected)].mean()),
         }
+    # The two ways of evaluating every suspension, on the same 256 trials: the deletion
+    # formula on one shared factorization (kept: "auto"), and masks as row weights on
+    # each trial's own factorization ("per_trial", the general path).
+    sub = r32[:256]
+    for solver in ("auto", "per_trial"):
+        mode = GlobalParity(solver=solver)
+        c, t = _time(lambda m=mode: diagnose(model, sub, pfa=pfa, mode=m).suspects, repeat)
+        out[f"global_{solver}_256"] = {"compile_s": c, "run_s": t, "diagnoses_per_s": 256 / t}
+    out["downdate_vs_row_weights_speed"] = (
+        out["global_auto_256"]["diagnoses_per_s"] / out["global_per_trial_256"]["diagnoses_per_s"]
+    )
     few = np.asarray(readings[:: max(1, n // 4)][:4], dtype=float)
     d64 = diagnose(model, jnp.asarray(few, jnp.float64), pfa=pfa, mode="global")
     ref = reference_global.diagnose(model, few, pfa=pfa)

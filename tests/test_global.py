@@ -318,3 +318,20 @@ def test_tuning_in_the_global_mode_tunes_one_pfa():
         ev.detected, scs.diagnose(model, z, test=res.test, mode="global").detected
     )
     assert ev.metrics["pmd"][0] < 0.05 and ev.metrics["correct_isolation_detected"][0] > 0.95
+
+
+def test_per_trial_solver_equals_the_shared_factorization():
+    """The general path (every trial and suspension solved on its own, masks as row
+    weights) and the fast path (one factorization, the deletion formula) agree."""
+    model = _chain()
+    rng = np.random.default_rng(5)
+    z = np.cumprod([1.0, 1.0, 1.5, 2.0]) * 1.2 + rng.normal(size=(16, 4)) * 0.1 * np.arange(1, 5)
+    z[::3, 1] += 1.5
+    a = scs.diagnose(model, z, pfa=0.05, mode=GlobalParity())
+    b = scs.diagnose(model, z, pfa=0.05, mode=GlobalParity(solver="per_trial"))
+    np.testing.assert_allclose(
+        np.asarray(a.nodes.statistic), np.asarray(b.nodes.statistic), rtol=1e-9
+    )
+    np.testing.assert_array_equal(np.asarray(a.suspects), np.asarray(b.suspects))
+    np.testing.assert_allclose(np.asarray(a.estimate), np.asarray(b.estimate), rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(a.residual), np.asarray(b.residual), atol=1e-9)

@@ -515,16 +515,26 @@ class GlobalParity(AbstractMode):
         needs one, and gets one). Suspensions are evaluated at the unsuspended
         linearization (exact for linear models).
     chunk: trials per kernel call (fixed shapes; compiled once per size).
+    solver: "auto" (default): for a Jacobian that does not change between trials
+        (linear models), one host factorization per call and every suspension by the
+        deletion formula (rank-k downdates); other trials per trial. "per_trial": every
+        trial its own factorization and every suspension its own solve (masks as row
+        weights): the general path, for cross-checks and timing.
     """
 
     iterations: int = eqx.field(static=True, default=4)
     chunk: int = eqx.field(static=True, default=4096)
+    solver: str = eqx.field(static=True, default="auto")
     name: ClassVar[str] = "global"
 
     def __check_init__(self):
         if not isinstance(self.iterations, int) or self.iterations < 1:
             raise ValueError(
                 f"GlobalParity: iterations must be an int >= 1; got {self.iterations!r}."
+            )
+        if self.solver not in ("auto", "per_trial"):
+            raise ValueError(
+                f"GlobalParity: solver must be 'auto' or 'per_trial'; got {self.solver!r}."
             )
         if not isinstance(self.chunk, int) or self.chunk < 1:
             raise ValueError(f"GlobalParity: chunk must be an int >= 1; got {self.chunk!r}.")
@@ -570,7 +580,7 @@ class GlobalParity(AbstractMode):
             )
         fields = tuple(sorted((k, tuple(sorted(v))) for k, v in params.items()))
         linear = not _varies(model, fields, "jacobian")
-        fast = linear and basis.exact_only == 0
+        fast = linear and basis.exact_only == 0 and self.solver == "auto"
         return sys, basis, fast, finite, eps, fields
 
     def _run(self, model, readings, params, masks, table, place, carry=None):
@@ -587,7 +597,7 @@ class GlobalParity(AbstractMode):
         if fast:
             idx = np.flatnonzero(finite)
             ok, lin = self._fast(
-                model, readings, params, idx, basis, rows, table, eps, fields, out, carry
+                model, readings, params, idx, basis, rows, table, eps, fields, out, carry, place
             )
             todo = np.concatenate([idx[~ok], np.flatnonzero(~finite)])
         if todo.size:
@@ -609,7 +619,9 @@ class GlobalParity(AbstractMode):
         routed[np.setdiff1d(np.arange(n), todo)] = True
         return out, _Carry(prep, routed, lin)
 
-    def _fast(self, model, readings, params, idx, basis, rows, table, eps, fields, out, carry):
+    def _fast(
+        self, model, readings, params, idx, basis, rows, table, eps, fields, out, carry, place
+    ):
         """Complete trials of a model with a constant Jacobian: one factorization per
         distinct variance vector (the host groups them), a few matrix products per trial.
         Returns which trials it could represent (the others go to the general path) and
@@ -640,7 +652,7 @@ class GlobalParity(AbstractMode):
                 x0, r, s_np = (jnp.asarray(a[take]) for a in carry.lin)
                 s_np = np.asarray(s_np)
             else:
-                z, p = jax.tree.map(lambda a, take=take: a[take], (readings, params))
+                z, p = place(jax.tree.map(lambda a, take=take: a[take], (readings, params)))
                 x0, r, s = _linearize(model, z, p)
                 s_np = np.asarray(s)
             # Iteratively reweighted: variances that depend on x are re-evaluated at the
