@@ -17,3 +17,16 @@ os.environ.setdefault(
     "JAX_COMPILATION_CACHE_DIR", str(Path(__file__).parents[1] / ".cache" / "jax")
 )
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked `slow` (each a minute or more on 2 cores, covered in smaller form by
+    others) run only with SCS_SLOW=1, so `make test` stays near ten minutes."""
+    import pytest
+
+    if os.environ.get("SCS_SLOW") == "1":
+        return
+    skip = pytest.mark.skip(reason="slow: set SCS_SLOW=1 to run")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)

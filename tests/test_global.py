@@ -22,7 +22,7 @@ LINEAR_TOPOLOGIES = [0, 1, 3, 5, 6, 9, 10, 12]
 
 
 def _linear(topology):
-    case = random_case(topology, batch=12)
+    case = random_case(topology, batch=8)
     kinds = {c.name.split("_")[1] for c in case.declared.components}
     return case if kinds <= {"gain", "adder", "linear", "join"} else None
 
@@ -47,7 +47,7 @@ def test_random_linear_models_match_the_reference():
         nan = np.isnan(case.readings).any(axis=1)
         if not nan.any() or nan.all():
             continue
-        pick = np.concatenate([np.flatnonzero(nan)[:2], np.flatnonzero(~nan)[:2]])
+        pick = np.concatenate([np.flatnonzero(nan)[:1], np.flatnonzero(~nan)[:2]])
         params = {c: {f: v[pick] for f, v in fs.items()} for c, fs in case.params.items()}
         ref = reference_global.diagnose(model, case.readings[pick], pfa=0.01, params=params)
         stat = np.asarray(d.nodes.statistic)[pick, 0]

@@ -167,12 +167,14 @@ def test_per_node_pfa_dict_and_every_trial_isolated():
         assert assert_equivalent(model, case, eng, ref, test) <= MAX_EXCLUDED
 
 
+@pytest.mark.slow  # ~90 s: the reference's pairs; planned pairs = vmap pairs in test_engine
 @pytest.mark.parametrize("topology", PAIRS)
 def test_random_model_pairs(topology):
     # "planned" composes each pair from its two singles: exact, so equal to the reference.
     _compare(topology, 0, _chi_square, "pairs", methods=("vmap", "planned"))
 
 
+@pytest.mark.slow  # ~40 s
 def test_random_model_custom_candidates():
     _, model = _case(2)  # a non-tree
     rng = np.random.default_rng(0)
