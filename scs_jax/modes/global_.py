@@ -623,77 +623,87 @@ class GlobalParity(AbstractMode):
         self, model, readings, params, idx, basis, rows, table, eps, fields, out, carry, place
     ):
         """Complete trials of a model with a constant Jacobian: one factorization per
-        distinct variance vector (the host groups them), a few matrix products per trial.
-        Returns which trials it could represent (the others go to the general path) and
-        their linearization (x0, r, s), reused by isolation."""
+        distinct variance vector (the host groups them over the whole call), a few
+        matrix products per trial. Returns which trials it could represent (the others
+        go to the general path) and their linearization (x0, r, s), reused by isolation."""
         n = readings.shape[0]
         dtype = readings.dtype
         rho, gam, b0, pinv = (jnp.asarray(a, dtype) for a in basis[:4])
         dof = basis.b0.shape[1]
         varies = _varies(model, fields, "variance")
-        ok_all = np.ones(idx.size, bool)
         lin = (
             np.zeros((n, model.n_nodes), dtype),
             np.zeros((n, basis.rho.size), dtype),
             np.zeros((n, basis.rho.size), dtype),
         )
-        size = min(self.chunk, padded_size(idx.size)) if idx.size else 0
-        pos = 0
-        factors: dict = {}  # blocks of a call share their few variance groups
-
-        def factor(groups, rows):
-            key = (np.asarray(groups).tobytes(), rows is None)
-            if key not in factors:
-                factors[key] = _device(_factor(basis.b0, basis.rho, groups, rows, eps), dtype)
-            return factors[key]
-
-        for block, take in blocks(idx, size) if idx.size else ():
+        if idx.size == 0:
+            return np.ones(0, bool), lin
+        size = min(self.chunk, padded_size(idx.size))
+        parts = list(blocks(idx, size))
+        # Blocks are cut on the host (CPU arrays: no device gathers to dispatch).
+        host = jax.tree.map(np.asarray, (readings, params))
+        inputs, x0s, rs, ss = [], [], [], []
+        for _, take in parts:
+            z, p = place(jax.tree.map(lambda a, take=take: a[take], host))
+            inputs.append((z, p))
             if carry is not None:
-                x0, r, s_np = (jnp.asarray(a[take]) for a in carry.lin)
-                s_np = np.asarray(s_np)
+                x0, r, s = (a[take] for a in carry.lin)
             else:
-                z, p = place(jax.tree.map(lambda a, take=take: a[take], (readings, params)))
                 x0, r, s = _linearize(model, z, p)
-                s_np = np.asarray(s)
-            # Iteratively reweighted: variances that depend on x are re-evaluated at the
-            # estimate until they settle (the spacecraft's settle at once). Isolation
-            # starts from detection's settled variances.
-            settle = varies and carry is None
-            for _ in range(self.iterations if settle else 1):
-                groups, inv = _groups(s_np)
-                f = factor(groups, None if settle else rows)
-                res = _apply(
-                    f,
-                    inv,
-                    (rho, gam, pinv),
-                    dof,
-                    r,
-                    jnp.asarray(s_np),
-                    x0,
-                    table,
-                    (model, z, p, jnp.asarray(basis.observable)) if settle else None,
-                )
-                if not settle:
-                    break
+            x0s.append(x0)
+            rs.append(r)
+            ss.append(np.asarray(s))
+
+        def apply(f, inv, k, reweigh):
+            sl = inv[k * size : (k + 1) * size]
+            extra = (*inputs[k], jnp.asarray(basis.observable)) if reweigh else None
+            return _apply(
+                f,
+                sl,
+                (rho, gam, pinv),
+                dof,
+                rs[k],
+                jnp.asarray(ss[k]),
+                x0s[k],
+                table,
+                None if extra is None else (model, *extra),
+            )
+
+        # Iteratively reweighted: variances that depend on x are re-evaluated at the
+        # estimate until they settle (the spacecraft's settle at once). Isolation starts
+        # from detection's settled variances.
+        settle = varies and carry is None
+        for _ in range(self.iterations if settle else 1):
+            groups, inv = _groups(np.concatenate(ss))
+            f = _device(_factor(basis.b0, basis.rho, groups, None if settle else rows, eps), dtype)
+            results = [apply(f, inv, k, settle) for k in range(len(parts))]
+            if not settle:
+                break
+            moved = False
+            for k, res in enumerate(results):
                 s_new = np.asarray(res.pop("reweighed"))
-                moved = ~np.all(np.isclose(s_new, s_np, rtol=1e-5, atol=0.0), axis=1)
-                if not moved.any():
-                    break
-                s_np = np.where(moved[:, None], s_new, s_np)
-            if settle and rows is not None:
-                groups, inv = _groups(s_np)
-                f = factor(groups, rows)
-                res = _apply(f, inv, (rho, gam, pinv), dof, r, jnp.asarray(s_np), x0, table)
-            ok = np.asarray(f.ok)[np.asarray(inv)][: block.size]
-            res = {k: np.array(v[: block.size]) for k, v in res.items()}
+                step = ~np.all(np.isclose(s_new, ss[k], rtol=1e-5, atol=0.0), axis=1)
+                if step.any():
+                    ss[k] = np.where(step[:, None], s_new, ss[k])
+                    moved = True
+            if not moved:
+                break
+        if settle and rows is not None:
+            groups, inv = _groups(np.concatenate(ss))
+            f = _device(_factor(basis.b0, basis.rho, groups, rows, eps), dtype)
+            results = [apply(f, inv, k, False) for k in range(len(parts))]
+        ok_all = np.asarray(f.ok)[np.asarray(inv)]
+        kept = []
+        for k, ((block, _), res) in enumerate(zip(parts, results, strict=True)):
+            ok = ok_all[k * size : k * size + block.size]
+            res = {key: np.array(v[: block.size]) for key, v in res.items()}
             if "estimate" in res:
                 res["estimate"][:, ~basis.observable] = np.nan
             _store(out, res, block, ok, n)
-            for a, v in zip(lin, (x0, r, s_np), strict=True):
+            for a, v in zip(lin, (x0s[k], rs[k], ss[k]), strict=True):
                 a[block] = np.asarray(v)[: block.size]
-            ok_all[pos : pos + block.size] = ok
-            pos += block.size
-        return ok_all, lin
+            kept.append(ok)
+        return np.concatenate(kept), lin
 
     def _blocks(
         self, kernel, idx, static, readings, params, rows, table, place, out, general=False
@@ -767,24 +777,20 @@ def _store(out: dict, res: dict, block: np.ndarray, ok: np.ndarray, n: int) -> N
 def _groups(s: np.ndarray) -> tuple[Array, Array]:
     """Distinct rows of s [B, M] (padded to a power of two by repetition, so a new count
     rarely recompiles) and each trial's row index. Only the columns that vary are
-    compared, as bytes in a dict (np.unique sorts whole rows, 100x slower here)."""
+    compared, each row as one opaque value (np.unique over rows, axis=0, is 100x
+    slower here)."""
     s = np.ascontiguousarray(s)
     varying = ~np.all(s == s[:1], axis=0)
     if not varying.any():
         return jnp.asarray(np.repeat(s[:1], _MIN_GROUPS, axis=0)), jnp.zeros(s.shape[:1], jnp.int32)
     v = np.ascontiguousarray(s[:, varying])
     keys = v.view(np.dtype((np.void, v.dtype.itemsize * v.shape[1]))).ravel()
-    first: dict[bytes, int] = {}
-    inv = np.fromiter((first.setdefault(k, len(first)) for k in keys.tolist()), np.int32)
-    groups = s[np.fromiter(_first_rows(inv, len(first)), np.int64)]
+    _, first, inv = np.unique(keys, return_index=True, return_inverse=True)
+    groups = s[first]
+    inv = inv.reshape(-1).astype(np.int32)
     g = max(_MIN_GROUPS, padded_size(len(groups)))
     groups = np.concatenate([groups, np.repeat(groups[-1:], g - len(groups), axis=0)])
     return jnp.asarray(groups), jnp.asarray(inv)
-
-
-def _first_rows(inv: np.ndarray, n: int):
-    _, rows = np.unique(inv, return_index=True)
-    return rows[:n]
 
 
 def _outputs(fit: _Fit, masked: _Fit | None, table):
