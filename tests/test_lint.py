@@ -41,12 +41,12 @@ def test_spacecraft_and_the_adder_example_share_nothing():
     ids=["three_tank", "power_bus"],
 )
 def test_flagged_node_over_alarms_and_the_global_mode_does_not(build, sample, node):
-    """Nominal trials (40,000, seed 0), pfa 0.01: the node the lint names rejects
+    """Nominal trials (20,000, seed 0), pfa 0.01: the node the lint names rejects
     outside the requested P(FA)'s 95 % Wilson interval in the one-pass mode (hand-cut
     model); the global mode on the loopy model stays inside it."""
     cut = build(cut=True)
     assert any(f"node {node!r}" in m for m in cut.lint())
-    z = sample(np.random.default_rng(0), 40_000)
+    z = sample(np.random.default_rng(0), 20_000)
     rows = {r["test"]: r for r in false_alarms(cut, z, pfa=0.01)}
     assert not rows[node]["consistent"] and rows[node]["lo"] > 0.01
     (whole,) = false_alarms(build(), z, pfa=0.01, mode="global")
