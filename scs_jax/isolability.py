@@ -26,7 +26,7 @@ from jax import Array
 
 from .model import AbstractComponent, CompiledModel, Model, Relation, Sensor
 from .model._model import Group
-from .modes.global_ import _jacobian, _rows, _system
+from .modes._global_rows import _jacobian, _rows, _system
 from .modes.one_pass import with_params
 from .suspensions import candidate_masks
 
