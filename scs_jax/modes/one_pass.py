@@ -17,13 +17,15 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from .. import lanes
+from .. import flat, lanes
 from ..consistency import AbstractConsistencyTest
+from ..families import families
 from ..messages import cast, relation_output, select, with_fields
 from ..model import CompiledModel
 from ..parity import node_wls
 from ..planned import best_schedule
 from ..planned import isolate as _isolate_planned
+from ..program import detection_program, isolation_program, to_device
 from ._base import AbstractMode, Detection, NodeStats
 
 __all__ = ["OnePass", "Values", "check", "propagate"]
@@ -156,21 +158,6 @@ def padded_size(n: int) -> int:
     return max(1, 1 << (n - 1).bit_length()) if n <= 4096 else -(-n // 4096) * 4096
 
 
-def _detect_padded(model, readings, params, test, table, place) -> NodeStats:
-    n = readings.shape[0]
-    take = np.minimum(np.arange(padded_size(n)), n - 1)
-    sub = (
-        jax.tree.map(lambda a: a[take], (readings, params))
-        if take.size != n
-        else (readings, params)
-    )
-    if take.size >= _LANES_MIN_TRIALS:
-        nodes = NodeStats(*lanes.detect(model, *place(sub), test, table))
-    else:
-        nodes = _detect(model, *place(sub), test, table)
-    return jax.tree.map(lambda a: a[:n], nodes) if take.size != n else nodes
-
-
 def blocks(rows: np.ndarray, size: int):
     """Fixed blocks of `size` row indices (the last one padded by repetition), so a
     kernel compiles once per model and candidate set, whatever the detections."""
@@ -183,20 +170,25 @@ class OnePass(AbstractMode):
     """The thesis's one-pass node propagation (sensor preference, no value back into its
     source, lowest variance, one test per node). The default mode.
 
-    method: "planned" (`scs_jax.planned`) recomputes, per candidate, only the relations
-        and nodes its suspension can change, and builds pairs of objects from their
-        singles (exact; fastest to run, slower to compile); "vmap" evaluates the whole
-        model under every mask with `vmap`; "auto" plans when at least 4096 trials are
-        isolated in the call and the planned kernel is small enough to compile quickly
-        (`Schedule.units` <= 2500). All give the same diagnoses.
+    method: "planned" recomputes, per candidate, only the relations and nodes its
+        suspension can change, and builds pairs of objects from their singles (exact);
+        it runs as data (`scs_jax.program`) through family kernels (`scs_jax.flat`:
+        one vmapped call per kind of relation and level), so its compile time grows
+        with the model's kinds and depth, not its size. "unrolled" is the same plan
+        traced candidate by candidate (`scs_jax.planned.isolate`, and `scs_jax.lanes`
+        detection): faster per trial on small models, but its compile time grows with
+        the plan (spacecraft: ~20 s). "vmap" evaluates the whole model under every mask
+        with `vmap`. "auto" (default) is "planned". All give the same diagnoses.
     """
 
     method: str = eqx.field(static=True, default="auto")
     name: ClassVar[str] = "one_pass"
 
     def __check_init__(self):
-        if self.method not in ("auto", "planned", "vmap"):
-            raise ValueError(f"method must be 'auto', 'planned' or 'vmap'; got {self.method!r}.")
+        if self.method not in ("auto", "planned", "unrolled", "vmap"):
+            raise ValueError(
+                f"method must be 'auto', 'planned', 'unrolled' or 'vmap'; got {self.method!r}."
+            )
 
     def test_names(self, model):
         return model.node_names
@@ -212,48 +204,189 @@ class OnePass(AbstractMode):
             raise ValueError(model.loop)
 
     def detect(self, model, readings, params, test, table, place) -> Detection:
-        nodes = _detect_padded(model, readings, params, test, table, place)
+        if self.method == "unrolled":
+            nodes = _detect_unrolled(model, readings, params, test, table, place)
+        else:
+            size = block_size(model, readings.dtype, None)
+
+            def kernel(r, q):
+                return _family_detect(model, r, q, test, table)
+
+            nodes = NodeStats(*_blockwise(kernel, readings, params, size, place))
         return Detection(nodes, nodes.estimate, None)
 
     def isolate(self, model, readings, params, masks, test, table, *, chunk, place, carry=None):
         n = readings.shape[0]
+        if not n:
+            return np.zeros((0, masks.shape[0]), bool)
+        if self.method == "vmap":
+            jmasks = jnp.asarray(masks)
+            size = _CHUNK["vmap"] if chunk is None else int(chunk)
+
+            def kernel(r, q):
+                return _isolate(model, r, q, jmasks, test, table, size)
+
+            return np.asarray(_blockwise(kernel, readings, params, size, place))
+        # Trials whose readings are all finite may use the smaller closures of
+        # `planned.plan(complete=True)`; the others need the general ones.
+        complete, general = best_schedule(model, masks)
+        parts = [(np.arange(n), general)]
+        if complete is not general:
+            finite = np.asarray(jnp.all(jnp.isfinite(readings), axis=1))
+            if finite.all():
+                parts = [(np.arange(n), complete)]
+            elif finite.any():
+                rows = np.arange(n)
+                parts = [(rows[finite], complete), (rows[~finite], general)]
         consistent = np.zeros((n, masks.shape[0]), dtype=bool)
-        everything = np.arange(n)
-        parts = [(everything, None)]
-        if self.method != "vmap" and n:
-            # Trials whose readings are all finite may use the planned kernel's smaller
-            # closures (`planned.plan(complete=True)`); the others need the general ones.
-            complete, general = best_schedule(model, masks)
-            parts = [(everything, general)]
-            if complete is not general:
-                finite = np.asarray(jnp.all(jnp.isfinite(readings), axis=1))
-                parts = [(everything[finite], complete), (everything[~finite], general)]
         for rows, sched in parts:
-            # The planned kernel runs 100x faster or more, but takes longer to compile.
-            planned = sched is not None and (
-                self.method == "planned"
-                or (rows.size >= _PLANNED_MIN_TRIALS and sched.units <= _PLANNED_MAX_UNITS)
-            )
-            size = _CHUNK["planned" if planned else "vmap"] if chunk is None else int(chunk)
-            if planned:
+            if self.method == "unrolled":
+                size = _CHUNK["planned"] if chunk is None else int(chunk)
 
                 def kernel(r, q, sched=sched):
                     return _isolate_planned(model, r, q, sched, test, table)
             else:
-                jmasks = jnp.asarray(masks)
+                size = block_size(model, readings.dtype, sched) if chunk is None else int(chunk)
 
-                def kernel(r, q, jmasks=jmasks, size=size):
-                    return _isolate(model, r, q, jmasks, test, table, size)
+                def kernel(r, q, sched=sched):
+                    return _family_isolate(model, r, q, sched, test, table)
 
-            for block, take in blocks(rows, size):
-                sub = place(jax.tree.map(lambda a, take=take: a[take], (readings, params)))
-                consistent[block] = np.asarray(kernel(*sub))[: block.size]
+            sub = readings, params
+            if rows.size != n:
+                sub = jax.tree.map(lambda a, rows=rows: a[rows], sub)
+            consistent[rows] = np.asarray(_blockwise(kernel, *sub, size, place))
         return consistent
 
 
+def _blockwise(kernel, readings, params, size: int, place):
+    """kernel over fixed blocks of `size` trials (the last padded by repetition), so it
+    compiles once whatever the batch size; the blocks' results stay on the device."""
+    n = readings.shape[0]
+    outs = []
+    for start in range(0, n, size):
+        stop = min(start + size, n)
+        if stop - start == size:
+            sub = jax.tree.map(lambda a, start=start: a[start : start + size], (readings, params))
+        else:
+            take = np.minimum(np.arange(start, start + size), n - 1)
+            sub = jax.tree.map(lambda a, take=take: a[take], (readings, params))
+        out = kernel(*place(sub))
+        outs.append(
+            out if stop - start == size else jax.tree.map(lambda a, k=stop - start: a[:k], out)
+        )
+    if len(outs) == 1:
+        return outs[0]
+    return jax.tree.map(lambda *a: jnp.concatenate(a), *outs)
+
+
+def _detect_unrolled(model, readings, params, test, table, place) -> NodeStats:
+    n = readings.shape[0]
+    take = np.minimum(np.arange(padded_size(n)), n - 1)
+    sub = (
+        jax.tree.map(lambda a: a[take], (readings, params))
+        if take.size != n
+        else (readings, params)
+    )
+    if take.size >= _LANES_MIN_TRIALS:
+        nodes = NodeStats(*lanes.detect(model, *place(sub), test, table))
+    else:
+        nodes = _detect(model, *place(sub), test, table)
+    return jax.tree.map(lambda a: a[:n], nodes) if take.size != n else nodes
+
+
 _LANES_MIN_TRIALS = 1024  # from here the lane-layout detection's runtime beats its compile
-_PLANNED_MIN_TRIALS = 4096  # trials to isolate in one call: below, compile time dominates
-# Above this unrolled size (spacecraft: 408 for singles + groups, 2058 with pairs) the
-# planned kernel's compile takes minutes and GBs; "vmap" compiles in seconds.
-_PLANNED_MAX_UNITS = 2500
 _CHUNK = {"vmap": 256, "planned": 4096}
+# Trials per family-kernel call: at most BLOCK, fewer when the program has many rows,
+# so that its [rows, block] values stay within BLOCK_VALUES (memory, cache).
+BLOCK = 4096
+BLOCK_VALUES = 1 << 23
+
+
+def block_size(model, dtype, sched) -> int:
+    """Trials per family-kernel call for this model (and planned schedule): fixed per
+    program, so a new batch size never recompiles."""
+    fams = families(model, dtype)
+    if sched is None:
+        rows = _cached(model, ("detect",), lambda: to_device(detection_program(model, fams))).n_rows
+    else:
+        rows = _iso_program(model, fams, sched).program.n_rows
+    size = BLOCK
+    while size > 64 and size * rows > BLOCK_VALUES:
+        size //= 2
+    return size
+
+
+# --- Family kernels (`scs_jax.flat`): the tables, cached per model and candidate set.
+
+_TABLES: dict = {}
+_TABLES_MAX = 32
+
+
+def _cached(model, key, build):
+    full = (id(model), key)
+    hit = _TABLES.get(full)
+    if hit is not None and hit[0] is model:
+        return hit[1]
+    if len(_TABLES) >= _TABLES_MAX:
+        _TABLES.pop(next(iter(_TABLES)))
+    value = build()
+    _TABLES[full] = (model, value)
+    return value
+
+
+def _kernel_args(model, dtype):
+    """(kinds, device fields, sigma) of the model's families at `dtype`."""
+
+    def build():
+        fams = families(model, dtype)
+        return fams, fams.kinds, to_device(fams.fields), jnp.asarray(model.sensor_sigma, dtype)
+
+    return _cached(model, ("args", jnp.dtype(dtype)), build)
+
+
+def _iso_program(model, fams, sched):
+    return _cached(
+        model, ("isolate", sched), lambda: to_device(isolation_program(model, fams, sched))
+    )
+
+
+def _trial_index(model, fams, params) -> tuple:
+    """Where per-trial params go: ((kind, field, member slots, component), ...)."""
+    out = []
+    for comp, fields in params.items():
+        ci = model.component_names.index(comp)
+        for name in fields:
+            placed = False
+            for k, kind in enumerate(fams.kinds):
+                if name not in kind.fields:
+                    continue
+                slots = tuple(
+                    i for i, p in enumerate(fams.members[k]) if model.relations[p].component == ci
+                )
+                if slots:
+                    out.append((k, name, slots, comp))
+                    placed = True
+            if not placed:
+                raise ValueError(
+                    f"params[{comp!r}][{name!r}]: per-trial fields must be array fields "
+                    "(float or array values) of the component; this one is a Python int."
+                )
+    return tuple(out)
+
+
+def _family_detect(model, readings, params, test, table):
+    fams, kinds, fields, sigma = _kernel_args(model, readings.dtype)
+    prog = _cached(model, ("detect",), lambda: to_device(detection_program(model, fams)))
+    index = _trial_index(model, fams, params)
+    return flat.detect(
+        prog, kinds, fields, sigma, readings, params, index, test, table, model.n_nodes
+    )
+
+
+def _family_isolate(model, readings, params, sched, test, table):
+    fams, kinds, fields, sigma = _kernel_args(model, readings.dtype)
+    iso = _iso_program(model, fams, sched)
+    index = _trial_index(model, fams, params)
+    return flat.isolate(
+        iso, kinds, fields, sigma, readings, params, index, test, table, model.n_nodes
+    )

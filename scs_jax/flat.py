@@ -1,0 +1,284 @@
+"""Family kernels: detection and planned isolation from index tables (`scs_jax.program`).
+
+Every value is a row of flat [rows, B] arrays (mean, variance, available) with trials
+on the last axis; a step gathers its items' source rows, evaluates one kind of
+relation for all of them (vmap over items and trials) and scatters the outputs. The
+semantics are `modes.one_pass.propagate` / `check`, value for value.
+
+The kernels take only arrays, kinds and tables, never the model object: a rebuilt
+model with the same kinds and structure reuses the compiled kernels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from .consistency import AbstractConsistencyTest
+from .families import Kind
+from .parity import node_wls
+from .program import Isolation, Program
+
+__all__ = ["detect", "isolate"]
+
+Flat = tuple[Array, Array, Array]  # mean, variance, available: [rows, B]
+# Per-trial fields: ((kind, field, member slots, params component), ...) (static)
+TrialIndex = tuple[tuple[int, str, tuple[int, ...], str], ...]
+
+
+def _initial(prog: Program, readings: Array, sigma: Array) -> Flat:
+    z = readings.T
+    ok = jnp.isfinite(z)
+    rest = prog.n_rows - prog.n_sensors
+    b = z.shape[1]
+    mean = jnp.concatenate([jnp.where(ok, z, 0.0), jnp.zeros((rest, b), z.dtype)])
+    var = jnp.concatenate(
+        [jnp.broadcast_to(sigma[:, None] ** 2, z.shape), jnp.ones((rest, b), z.dtype)]
+    )
+    return mean, var, jnp.concatenate([ok, jnp.zeros((rest, b), bool)])
+
+
+def _best(flat: Flat, rows: Array):
+    """`messages.select`'s chain over the last axis of rows [..., w]: the first available
+    candidate of lowest variance."""
+    mean, var, ok = flat
+    m, v, a = mean[rows[..., 0]], var[rows[..., 0]], ok[rows[..., 0]]
+    for c in range(1, rows.shape[-1]):
+        r = rows[..., c]
+        m2, v2, a2 = mean[r], var[r], ok[r]
+        take = a2 & (~a | (v2 < v))
+        m, v, a = jnp.where(take, m2, m), jnp.where(take, v2, v), a | a2
+    return m, v, a
+
+
+def _step(kind: Kind, fields: Mapping[str, Array], trial: frozenset, tables, flat: Flat) -> Flat:
+    member, sensors, relations, out = tables
+    ms, vs, a_s = _best(flat, sensors)  # [n, n_src, B]
+    mr, vr, a_r = _best(flat, relations)
+    # Sensor preference: propagation stops at a node with a usable reading.
+    x, v = jnp.where(a_s, ms, mr), jnp.where(a_s, vs, vr)
+    avail = jnp.all(a_s | a_r, axis=1)
+    f = {name: fields[name][member] for name in kind.fields}
+    axes = {name: (0 if name in trial else None) for name in kind.fields}
+
+    def item(fi, xi, vi):
+        return jax.vmap(kind.output, in_axes=(axes, 1, 1))(fi, xi, vi)
+
+    mean_o, var_o = jax.vmap(item)(f, x, v)
+    mean, var, ok = flat
+    return (
+        mean.at[out].set(jnp.where(avail, mean_o, 0.0)),
+        var.at[out].set(jnp.where(avail, var_o, 1.0)),
+        ok.at[out].set(avail),
+    )
+
+
+def _propagate(prog: Program, kinds, fields, trial, flat: Flat) -> Flat:
+    for segment in prog.segments:
+
+        def level(flat, tables, segment=segment):
+            for steps, t in zip(segment, tables, strict=True):
+                k = steps.kind
+                flat = _step(kinds[k], fields[k], trial.get(k, frozenset()), t, flat)
+            return flat
+
+        tables = tuple((s.member, s.sensors, s.relations, s.out) for s in segment)
+        if segment[0].member.shape[0] == 1:
+            flat = level(flat, jax.tree.map(lambda a: a[0], tables))
+        else:
+            flat, _ = jax.lax.scan(lambda c, t, level=level: (level(c, t), None), flat, tables)
+    return flat
+
+
+def _trial_fields(fields, params, index: TrialIndex, batch: int):
+    """Family fields with per-trial params applied: [n_members, B, ...] where given.
+
+    Returns (fields, {kind: frozenset of per-trial field names})."""
+    fields = [dict(f) for f in fields]
+    trial: dict[int, set] = {}
+    for k, name, slots, comp in index:
+        base = fields[k][name]
+        if name not in trial.get(k, set()):
+            base = jnp.broadcast_to(base[:, None], (base.shape[0], batch, *base.shape[1:]))
+        value = params[comp][name]
+        fields[k][name] = base.at[np.asarray(slots)].set(value.astype(base.dtype)[None])
+        trial.setdefault(k, set()).add(name)
+    return fields, {k: frozenset(v) for k, v in trial.items()}
+
+
+def _tests(prog: Program, flat: Flat, test: AbstractConsistencyTest, table: Array, fit: bool):
+    """Every node test of the program, in its order: reject (, statistic, dof, thr,
+    estimate, variance) [n_tests, B]."""
+    mean, var, ok = flat
+    batch = mean.shape[1]
+
+    def bucket(rows, node):  # rows [T, w], node [T] -> outputs [T, B]
+        z, s2, a = mean[rows], var[rows], ok[rows]  # [T, w, B]
+        per = jax.vmap(jax.vmap(test.statistic, in_axes=(1, 1, 1)))
+        stat, dof = per(z, s2, a)
+        # A chain of selects, not a gather per trial (XLA:CPU gathers elementwise).
+        thr = jnp.broadcast_to(table[0, node][:, None], dof.shape)
+        for d in range(2, min(rows.shape[1], table.shape[0] + 1)):
+            thr = jnp.where(dof == d, table[d - 1, node][:, None], thr)
+        res = ((dof >= 1) & (stat > thr),)
+        if fit:
+            wls = jax.vmap(jax.vmap(node_wls, in_axes=(1, 1, 1)))(z, s2, a)
+            res += (stat, dof, thr, wls.estimate, wls.variance)
+        return res
+
+    outs = []
+    for t in prog.tests:
+        n, w = t.rows.shape
+        # Tiles of tests small enough that their [tile, w, B] values stay in cache:
+        # the statistic's reductions are separate loops over them.
+        tile = max(1, min(n, TILE_VALUES // (w * batch)))
+        if tile >= n:
+            outs.append(bucket(t.rows, t.node))
+        else:
+            pad = -n % tile
+            rows = jnp.concatenate([t.rows, jnp.broadcast_to(t.rows[:1], (pad, w))])
+            node = jnp.concatenate([t.node, jnp.broadcast_to(t.node[:1], (pad,))])
+            res = jax.lax.map(
+                lambda rn: bucket(*rn), (rows.reshape(-1, tile, w), node.reshape(-1, tile))
+            )
+            outs.append(tuple(r.reshape(-1, batch)[:n] for r in res))
+    return tuple(jnp.concatenate(col) for col in zip(*outs, strict=True))
+
+
+TILE_VALUES = 1 << 14  # values per tile of node tests (x 9 bytes: ~300 kB)
+
+
+@eqx.filter_jit
+def detect(
+    prog: Program,
+    kinds: tuple[Kind, ...],
+    fields,
+    sigma: Array,
+    readings: Array,
+    params,
+    index: TrialIndex,
+    test: AbstractConsistencyTest,
+    table: Array,
+    n_nodes: int,
+) -> tuple[Array, ...]:
+    """NodeStats fields [B, n_nodes] with nothing suspended (`NodeStats` order).
+
+    prog: `program.detection_program`; fields: per kind {field: [n_members, ...]}.
+    """
+    dtype = readings.dtype
+    batch = readings.shape[0]
+    fields, trial = _trial_fields(fields, params, index, batch)
+    flat = _propagate(prog, kinds, fields, trial, _initial(prog, readings, sigma.astype(dtype)))
+    rej, stat, dof, thr, est, var = _tests(prog, flat, test, table, fit=True)
+    node = prog.test_node
+
+    def fill(value, default):
+        full = jnp.broadcast_to(jnp.asarray(default, value.dtype), (n_nodes, batch))
+        return full.at[node].set(value).T
+
+    thr0 = jnp.broadcast_to(table[0][:, None], (n_nodes, batch)).astype(thr.dtype)
+    return (
+        fill(rej, False),
+        fill(stat, 0.0),
+        fill(dof, 0),
+        thr0.at[node].set(thr).T,
+        fill(est, 0.0),
+        fill(var, jnp.inf),
+    )
+
+
+@eqx.filter_jit
+def isolate(
+    iso: Isolation,
+    kinds: tuple[Kind, ...],
+    fields,
+    sigma: Array,
+    readings: Array,
+    params,
+    index: TrialIndex,
+    test: AbstractConsistencyTest,
+    table: Array,
+    n_nodes: int,
+) -> Array:
+    """[B, n_candidates] bool: every node consistent under that candidate."""
+    b = readings.shape[0]
+    if b > SUB and b % SUB == 0:
+        # Sub-blocks of SUB trials keep the flat arrays in cache.
+        split = jax.tree.map(lambda a: a.reshape(b // SUB, SUB, *a.shape[1:]), (readings, params))
+        out = jax.lax.map(
+            lambda rp: _isolate(iso, kinds, fields, sigma, *rp, index, test, table, n_nodes), split
+        )
+        return out.reshape(b, -1)
+    return _isolate(iso, kinds, fields, sigma, readings, params, index, test, table, n_nodes)
+
+
+SUB = 1 << 30
+
+
+def _isolate(iso, kinds, fields, sigma, readings, params, index, test, table, n_nodes):
+    prog, dtype, batch = iso.program, readings.dtype, readings.shape[0]
+    fields, trial = _trial_fields(fields, params, index, batch)
+    flat = _propagate(prog, kinds, fields, trial, _initial(prog, readings, sigma.astype(dtype)))
+    (rej,) = _tests(prog, flat, test, table, fit=False)
+    rej = jnp.concatenate([rej, jnp.zeros((1, batch), bool)])  # the padding test
+    nominal = rej[iso.nominal]  # [n_nodes, B]
+    n_nominal = jnp.sum(nominal, axis=0, dtype=jnp.int32)
+    # A single's verdict: its own nodes' rejects, or a nominal reject elsewhere.
+    own = _any(rej, iso.base_tests)
+    nominal_x = jnp.concatenate([nominal, jnp.zeros((1, batch), bool)])
+    mine = sum(
+        nominal_x[iso.base_nodes[:, k]].astype(jnp.int32) for k in range(iso.base_nodes.shape[1])
+    )
+    bad = own | (n_nominal > mine)
+    if iso.pair_a.shape[0]:
+        bad = jnp.concatenate([bad, _pairs(iso, rej, nominal, n_nodes)])
+    return ~bad[iso.rows].T
+
+
+def _any(rej: Array, tests: Array) -> Array:
+    """[n, B]: any reject among each row of tests [n, K] (a chain of ORs, no reduce)."""
+    out = rej[tests[:, 0]]
+    for k in range(1, tests.shape[1]):
+        out = out | rej[tests[:, k]]
+    return out
+
+
+def _pack(rej: Array, tests: Array, nodes: Array, n_words: int) -> Array:
+    """uint32 words [n, W, B]: bit (node % 32) of word node // 32 set where test rejects,
+    for tests / nodes [n, K] (padding: node n_nodes, never in any word)."""
+    words = []
+    for w in range(n_words):
+        acc = jnp.zeros((tests.shape[0], rej.shape[1]), jnp.uint32)
+        for k in range(tests.shape[1]):
+            v = nodes[:, k]
+            bit = jnp.where(v // 32 == w, jnp.uint32(1) << (v % 32).astype(jnp.uint32), 0)
+            acc = acc | jnp.where(rej[tests[:, k]], bit[:, None], jnp.uint32(0))
+        words.append(acc)
+    return jnp.stack(words, axis=1)
+
+
+def _pairs(iso: Isolation, rej, nominal, n_nodes) -> Array:
+    """[n_composed, B]: a pair is its singles' verdicts on the nodes only one of them
+    changes, the nominal verdicts on the others, and its joint tests."""
+    n_words = -(-n_nodes // 32)
+    batch = nominal.shape[1]
+    padded = jnp.concatenate([nominal, jnp.zeros((32 * n_words - n_nodes, batch), bool)])
+    shifts = jnp.arange(32, dtype=jnp.uint32)[None, :, None]
+    # Bits are distinct, so the sum is the OR.
+    nom = jnp.sum(padded.reshape(n_words, 32, batch).astype(jnp.uint32) << shifts, axis=1)
+    own = _pack(rej, iso.base_tests, iso.base_nodes, n_words)  # [n_bases, W, B]
+    bits = iso.node_bits  # [n_bases, W]
+    words = own | (nom[None] & ~bits[:, :, None])
+    a, b = iso.pair_a, iso.pair_b
+    ma, mb = bits[a] & ~bits[b], bits[b] & ~bits[a]
+    mn = ~(bits[a] | bits[b])
+    either = (words[a] & ma[..., None]) | (words[b] & mb[..., None]) | (nom[None] & mn[..., None])
+    pair_bad = jnp.any(either != 0, axis=1)
+    if iso.joint.shape[0]:
+        pair_bad = pair_bad.at[iso.joint].set(pair_bad[iso.joint] | _any(rej, iso.joint_tests))
+    return pair_bad
