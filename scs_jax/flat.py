@@ -234,7 +234,7 @@ def _isolate(iso, kinds, fields, sigma, readings, params, index, test, table, n_
     mine = sum(
         nominal_x[iso.base_nodes[:, k]].astype(jnp.int32) for k in range(iso.base_nodes.shape[1])
     )
-    bad = own | (n_nominal > mine)
+    bad = own | (n_nominal[None] > mine)
     if iso.pair_a.shape[0]:
         bad = jnp.concatenate([bad, _pairs(iso, rej, nominal, n_nodes)])
     return ~bad[iso.rows].T
@@ -270,7 +270,9 @@ def _pairs(iso: Isolation, rej, nominal, n_nodes) -> Array:
     padded = jnp.concatenate([nominal, jnp.zeros((32 * n_words - n_nodes, batch), bool)])
     shifts = jnp.arange(32, dtype=jnp.uint32)[None, :, None]
     # Bits are distinct, so the sum is the OR.
-    nom = jnp.sum(padded.reshape(n_words, 32, batch).astype(jnp.uint32) << shifts, axis=1)
+    nom = jnp.sum(
+        padded.reshape(n_words, 32, batch).astype(jnp.uint32) << shifts, axis=1, dtype=jnp.uint32
+    )
     own = _pack(rej, iso.base_tests, iso.base_nodes, n_words)  # [n_bases, W, B]
     bits = iso.node_bits  # [n_bases, W]
     words = own | (nom[None] & ~bits[:, :, None])

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from strategies import random_case
 
-from scs_jax import engine, lanes, planned
+from scs_jax import engine, flat, lanes, planned
 from scs_jax.consistency import ChiSquare
 from scs_jax.examples import adder_gains, adder_gains_readings
 from scs_jax.modes import one_pass
@@ -114,27 +114,28 @@ def test_lane_detection_in_blocks_equals_per_trial_detection():
             np.testing.assert_allclose(np.asarray(b), np.asarray(a), 1e-12, 1e-12, err_msg=name)
 
 
-def test_auto_uses_the_planned_kernel_from_4096_isolated_trials(monkeypatch):
+def test_auto_runs_the_planned_family_kernel_and_equals_the_unrolled_and_vmap_ones(monkeypatch):
     model = adder_gains(sigma=0.1)
     calls = []
-    real = planned.isolate
-    monkeypatch.setattr(one_pass, "_isolate_planned", lambda *a, **k: calls.append(1) or real(*a))
+    real = one_pass._family_isolate
+    monkeypatch.setattr(one_pass, "_family_isolate", lambda *a: calls.append(1) or real(*a))
     rng = np.random.default_rng(0)
-    r = adder_gains_readings(0.0).repeat(4096, 0) + rng.normal(0, 0.1, (4096, 5))
-    a = engine.diagnose(model, r, pfa=0.01)
-    assert calls and bool(np.all(a.detected))
-    calls.clear()
-    b = engine.diagnose(model, r[:4095], pfa=0.01)
-    assert not calls
-    np.testing.assert_array_equal(a.suspects[:4095], b.suspects)
+    r = adder_gains_readings(0.0).repeat(300, 0) + rng.normal(0, 0.1, (300, 5))
+    r[rng.random(300) < 0.1, 2] = np.nan  # some trials take the general closures
+    a = engine.diagnose(model, r, pfa=0.01, candidates="pairs")
+    assert calls and 0 < int(np.sum(a.detected)) and bool(np.any(a.suspects))
+    for method in ("unrolled", "vmap"):
+        b = engine.diagnose(model, r, pfa=0.01, candidates="pairs", method=method)
+        np.testing.assert_array_equal(np.asarray(a.suspects), np.asarray(b.suspects), method)
+        np.testing.assert_array_equal(np.asarray(a.nodes.reject), np.asarray(b.nodes.reject))
 
 
-def test_auto_keeps_the_vmap_kernel_when_the_planned_one_is_too_big(monkeypatch):
-    # A long chain with sensors everywhere unrolls O(n²) work per planned kernel
-    # (any missing reading lets a change travel on): "auto" must not compile that.
+def test_family_kernels_compile_once_per_model_whatever_the_batch_size():
     model = adder_gains(sigma=0.1)
-    monkeypatch.setattr(one_pass, "_PLANNED_MAX_UNITS", 1)
-    monkeypatch.setattr(one_pass, "_isolate_planned", lambda *a, **k: pytest.fail("planned"))
-    rng = np.random.default_rng(1)
-    r = adder_gains_readings(0.0).repeat(4096, 0) + rng.normal(0, 0.1, (4096, 5))
-    assert bool(np.all(engine.diagnose(model, r, pfa=0.01).detected))
+    rng = np.random.default_rng(2)
+    before = (flat.detect._cached._cache_size(), flat.isolate._cached._cache_size())
+    for n in (5, 300, 4097):
+        r = adder_gains_readings(0.0).repeat(n, 0) + rng.normal(0, 0.1, (n, 5))
+        engine.diagnose(model, r, pfa=0.01)
+    after = (flat.detect._cached._cache_size(), flat.isolate._cached._cache_size())
+    assert after[0] - before[0] <= 1 and after[1] - before[1] <= 1
