@@ -40,7 +40,9 @@ def chain(n_objects: int):
     from scs_jax.model import Gain, Model, Sensor
 
     n = max((n_objects - 1) // 2, 1)
-    comps = [Gain(f"g{i}", f"x{i - 1}", f"x{i}", 1.0 + 0.01 * i) for i in range(1, n + 1)]
+    # Gains near 1 (0.97 … 1.03), so values stay O(1) along a chain of thousands: with
+    # gains growing along the chain the product overflows float32 resolution.
+    comps = [Gain(f"g{i}", f"x{i - 1}", f"x{i}", 1.0 + 0.01 * (i % 7 - 3)) for i in range(1, n + 1)]
     sensors = [Sensor(f"s{i}", f"x{i}", 0.1) for i in range(n + 1)]
     return Model(comps, sensors).build()
 

@@ -174,10 +174,10 @@ def test_trial_stats_refuses_nan_statistics():
     def overflowing(keys, index):
         t = sampler(keys, index)
         r = t.readings.copy()
-        r[index == 5, 1] = 1e308  # m reads 1e308: squares overflow, D is NaN at u and s
+        r[index == 5, 0] = 1e308  # u reads 1e308: inf - inf in the WLS, D is NaN at m
         return t._replace(readings=r)
 
-    with pytest.raises(ValueError, match=r"test 'u' is NaN in trial 5 \(dof 1; 2 NaN"):
+    with pytest.raises(ValueError, match=r"test 'm' is NaN in trial 5 \(dof 2; 1 NaN"):
         tu.trial_stats(MODEL, overflowing, mode, seed=0)
     stats = tu.trial_stats(MODEL, sampler, mode, seed=0)
     assert not np.isnan(np.asarray(stats.statistic)).any()
