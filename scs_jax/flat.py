@@ -26,7 +26,9 @@ from .program import Isolation, Program
 
 __all__ = ["detect", "isolate"]
 
-Flat = tuple[Array, Array, Array]  # mean, variance, available: [rows, B]
+# mean, variance, available (1.0 / 0.0): [3, rows, B]. One array, not three: XLA
+# updates a single loop-carried array in place, but copied three of them every level.
+Flat = Array
 # Per-trial fields: ((kind, field, member slots, params component), ...) (static)
 TrialIndex = tuple[tuple[int, str, tuple[int, ...], str], ...]
 
@@ -36,21 +38,22 @@ def _initial(prog: Program, readings: Array, sigma: Array) -> Flat:
     ok = jnp.isfinite(z)
     rest = prog.n_rows - prog.n_sensors
     b = z.shape[1]
-    mean = jnp.concatenate([jnp.where(ok, z, 0.0), jnp.zeros((rest, b), z.dtype)])
-    var = jnp.concatenate(
-        [jnp.broadcast_to(sigma[:, None] ** 2, z.shape), jnp.ones((rest, b), z.dtype)]
+    sensors = jnp.stack(
+        [jnp.where(ok, z, 0.0), jnp.broadcast_to(sigma[:, None] ** 2, z.shape), ok.astype(z.dtype)]
     )
-    return mean, var, jnp.concatenate([ok, jnp.zeros((rest, b), bool)])
+    zero, one = jnp.zeros((rest, b), z.dtype), jnp.ones((rest, b), z.dtype)
+    others = jnp.stack([zero, one, zero])
+    return jnp.concatenate([sensors, others], axis=1)
 
 
 def _best(flat: Flat, rows: Array):
     """`messages.select`'s chain over the last axis of rows [..., w]: the first available
     candidate of lowest variance."""
-    mean, var, ok = flat
-    m, v, a = mean[rows[..., 0]], var[rows[..., 0]], ok[rows[..., 0]]
+    g = flat[:, rows[..., 0]]
+    m, v, a = g[0], g[1], g[2] > 0
     for c in range(1, rows.shape[-1]):
-        r = rows[..., c]
-        m2, v2, a2 = mean[r], var[r], ok[r]
+        g = flat[:, rows[..., c]]
+        m2, v2, a2 = g[0], g[1], g[2] > 0
         take = a2 & (~a | (v2 < v))
         m, v, a = jnp.where(take, m2, m), jnp.where(take, v2, v), a | a2
     return m, v, a
@@ -70,12 +73,10 @@ def _step(kind: Kind, fields: Mapping[str, Array], trial: frozenset, tables, fla
         return jax.vmap(kind.output, in_axes=(axes, 1, 1))(fi, xi, vi)
 
     mean_o, var_o = jax.vmap(item)(f, x, v)
-    mean, var, ok = flat
-    return (
-        mean.at[out].set(jnp.where(avail, mean_o, 0.0)),
-        var.at[out].set(jnp.where(avail, var_o, 1.0)),
-        ok.at[out].set(avail),
+    new = jnp.stack(
+        [jnp.where(avail, mean_o, 0.0), jnp.where(avail, var_o, 1.0), avail.astype(flat.dtype)]
     )
+    return flat.at[:, out].set(new.astype(flat.dtype), mode="promise_in_bounds")
 
 
 def _propagate(prog: Program, kinds, fields, trial, flat: Flat) -> Flat:
@@ -114,7 +115,7 @@ def _trial_fields(fields, params, index: TrialIndex, batch: int):
 def _tests(prog: Program, flat: Flat, test: AbstractConsistencyTest, table: Array, fit: bool):
     """Every node test of the program, in its order: reject (, statistic, dof, thr,
     estimate, variance) [n_tests, B]."""
-    mean, var, ok = flat
+    mean, var, ok = flat[0], flat[1], flat[2] > 0
     batch = mean.shape[1]
 
     def bucket(rows, node):  # rows [T, w], node [T] -> outputs [T, B]

@@ -29,7 +29,7 @@ from .lanes import Lanes
 from .messages import cast
 from .model import CompiledModel
 
-__all__ = ["Composed", "Plan", "Schedule", "isolate", "plan", "schedule"]
+__all__ = ["Composed", "Plan", "Schedule", "composes", "isolate", "plan", "schedule"]
 
 
 class Plan(NamedTuple):
@@ -78,23 +78,60 @@ def plan(model: CompiledModel, mask: np.ndarray, complete: bool = False) -> Plan
     n_comp = len(model.component_names)
     off = set(np.flatnonzero(mask).tolist())
     off_sensors = {i - n_comp for i in off if i >= n_comp}
+    g = _graph(model)
+    # The closure, by a walk from what the suspension touches (the model is acyclic,
+    # so this is the fixpoint a pass in schedule order would find).
+    todo = [p for c in off if c < n_comp for p in g.of_component[c]]
+    todo += [p for s in off_sensors for p in g.reading_sensor[s]]
     changed: set[int] = set()
-    order = []
-
-    def reads_change(src) -> bool:
-        if any(s in off_sensors for s in src.sensors):
-            return True  # the best sensor may change (or the node falls back)
-        if complete and src.sensors:
-            return False  # an unsuspended, finite reading is what the relation reads
-        return any(j in changed for j in src.relations)
-
-    for pos, spec in enumerate(model.relations):
-        if spec.component in off or any(reads_change(src) for src in spec.sources):
-            changed.add(spec.id)
-            order.append(pos)
+    while todo:
+        pos = todo.pop()
+        if pos in changed:
+            continue
+        changed.add(pos)
+        for reader, sensed in g.reading[model.relations[pos].id]:
+            # With complete readings, an unsuspended sensor at the node is what it reads.
+            if reader not in changed and not (complete and sensed):
+                todo.append(reader)
+    order = sorted(changed)
     nodes = {model.sensor_node[s] for s in off_sensors}
     nodes |= {model.relations[p].target for p in order}
     return Plan(tuple(sorted(off)), tuple(order), tuple(sorted(nodes)))
+
+
+class _Graph(NamedTuple):
+    of_component: tuple[tuple[int, ...], ...]  # component -> its relations' positions
+    reading_sensor: tuple[tuple[int, ...], ...]  # sensor -> positions reading its node
+    reading: tuple[tuple[tuple[int, bool], ...], ...]  # relation id -> (reader, sensed)
+
+
+_GRAPHS: dict = {}
+
+
+def _graph(model: CompiledModel) -> _Graph:
+    """Who reads what (cached per model): the edges `plan` walks."""
+    hit = _GRAPHS.get(id(model))
+    if hit is not None and hit[0] is model:
+        return hit[1]
+    comps = [[] for _ in model.component_names]
+    sensors = [set() for _ in model.sensor_names]
+    reading = [[] for _ in model.relations]
+    for pos, spec in enumerate(model.relations):
+        comps[spec.component].append(pos)
+        for src in spec.sources:
+            for s in src.sensors:
+                sensors[s].add(pos)
+            for j in src.relations:
+                reading[j].append((pos, bool(src.sensors)))
+    if len(_GRAPHS) >= 8:
+        _GRAPHS.pop(next(iter(_GRAPHS)))
+    out = _Graph(
+        tuple(map(tuple, comps)),
+        tuple(tuple(sorted(s)) for s in sensors),
+        tuple(map(tuple, reading)),
+    )
+    _GRAPHS[id(model)] = (model, out)
+    return out
 
 
 def schedule(model: CompiledModel, masks: np.ndarray, complete: bool = False) -> Schedule:
@@ -147,6 +184,16 @@ def cached_schedule(model: CompiledModel, masks: np.ndarray, complete: bool = Fa
             _SCHEDULES.pop(next(iter(_SCHEDULES)))
         _SCHEDULES[key] = schedule(model, masks, complete)
     return _SCHEDULES[key]
+
+
+def composes(masks: np.ndarray) -> bool:
+    """Whether `schedule` would compose pairs: a two-object candidate whose two singles
+    are candidates too."""
+    masks = np.asarray(masks, dtype=bool)
+    count = masks.sum(axis=1)
+    singles = masks[count == 1].any(axis=0)
+    pairs = masks[count == 2]
+    return bool(pairs.size) and bool(np.any(np.all(~pairs | singles, axis=1)))
 
 
 def best_schedule(model: CompiledModel, masks: np.ndarray) -> tuple[Schedule, Schedule]:

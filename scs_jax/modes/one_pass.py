@@ -23,7 +23,7 @@ from ..families import families
 from ..messages import cast, relation_output, select, with_fields
 from ..model import CompiledModel
 from ..parity import node_wls
-from ..planned import best_schedule
+from ..planned import best_schedule, cached_schedule, composes
 from ..planned import isolate as _isolate_planned
 from ..program import detection_program, isolation_program, to_device
 from ._base import AbstractMode, Detection, NodeStats
@@ -229,13 +229,15 @@ class OnePass(AbstractMode):
             return np.asarray(_blockwise(kernel, readings, params, size, place))
         # Trials whose readings are all finite may use the smaller closures of
         # `planned.plan(complete=True)`; the others need the general ones.
-        complete, general = best_schedule(model, masks)
-        parts = [(np.arange(n), general)]
-        if complete is not general:
-            finite = np.asarray(jnp.all(jnp.isfinite(readings), axis=1))
-            if finite.all():
-                parts = [(np.arange(n), complete)]
-            elif finite.any():
+        finite = np.asarray(jnp.all(jnp.isfinite(readings), axis=1))
+        if finite.all() and not composes(masks):
+            # The complete-readings closures are never larger; the general schedule
+            # (O(n²) on a sensed chain) is not needed.
+            parts = [(np.arange(n), cached_schedule(model, masks, complete=True))]
+        else:
+            complete, general = best_schedule(model, masks)
+            parts = [(np.arange(n), general)]
+            if complete is not general and finite.any():
                 rows = np.arange(n)
                 parts = [(rows[finite], complete), (rows[~finite], general)]
         consistent = np.zeros((n, masks.shape[0]), dtype=bool)
