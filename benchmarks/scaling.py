@@ -30,10 +30,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-# Target object counts. 300 and 1000 build and run, but compile times grow faster than
-# linearly (a 99-object chain: detection 11-18 s, vmap 27 s, planned 89 s), so the
-# default stops at 100; `--sizes 10,30,100,300,1000` goes on.
-SIZES = (10, 30, 100)
+# Object counts. With the family kernels compile time stays near flat, so the default
+# goes to 10,000 objects; the previous kernels are timed up to --old-max-objects.
+SIZES = (10, 100, 1000, 10000)
 
 
 def chain(n_objects: int):
@@ -162,6 +161,42 @@ def _best(fn, repeat=2):
     return max(first - min(runs), 0.0), min(runs)
 
 
+def measure_families(model, readings, candidates, *, plan_batch: int, rebuild=None):
+    """`diagnose` end to end (family kernels, method "planned"): first call (compile +
+    run) and warm µs per diagnosis; with `rebuild` (a function building the same model
+    again), the first call on the rebuilt model, which should compile nothing."""
+    from scs_jax import diagnose
+
+    r = jnp.asarray(readings[:plan_batch], jnp.float32)
+
+    def run(m):
+        d = diagnose(m, r, pfa=0.001, candidates=candidates)
+        jax.block_until_ready(d.suspects)
+        return d
+
+    t0 = time.perf_counter()
+    d = run(model)
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run(model)
+    warm = time.perf_counter() - t0
+    out = {
+        "first_call_s": first,
+        "diagnose_us": 1e6 * warm / plan_batch,
+        "diagnoses_per_s": plan_batch / warm,
+        "detected_frac": float(np.mean(np.asarray(d.detected))),
+        "isolated_frac": float(np.mean(np.asarray(d.isolated))),
+    }
+    if rebuild is not None:
+        t0 = time.perf_counter()
+        again = rebuild()
+        out["build_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        run(again)
+        out["rebuilt_first_call_s"] = time.perf_counter() - t0
+    return out, d
+
+
 def measure(model, readings, candidates, *, max_units: int, vmap_batch: int, plan_batch: int):
     """µs per diagnosis for detection, vmap and planned isolation, and compile times."""
     from scs_jax import engine, lanes
@@ -215,14 +250,22 @@ def main(argv=None):
         help="largest planned kernel (relations + node tests unrolled) to compile",
     )
     ap.add_argument("--sizes", default=None, help="object counts, e.g. 10,30,100,300")
+    ap.add_argument(
+        "--old-max-objects",
+        type=int,
+        default=100,
+        help="also time the previous kernels (vmap, unrolled) up to this many objects",
+    )
+    ap.add_argument("--point", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--copies", default=None, help="spacecraft copies, e.g. 1,2,4,8")
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     jax.config.update("jax_enable_compilation_cache", False)
+
     from scs_jax.montecarlo import sweep
 
     sizes = (10, 30) if args.quick else SIZES
-    copies = (1, 2) if args.quick else (1, 2, 4)
+    copies = (1, 2) if args.quick else (1, 4, 16)
     if args.sizes:
         sizes = tuple(int(x) for x in args.sizes.split(","))
     if args.copies:
@@ -234,13 +277,24 @@ def main(argv=None):
     points += [{"axis": "candidates", "family": "spacecraft", "size": n} for n in n_pairs]
 
     def evaluate(pt):
+        t0 = time.perf_counter()
         if pt["family"] == "spacecraft":
             k = pt["size"] if pt["axis"] == "model" else 1
-            model = replicated_spacecraft(k)
+
+            def build(k=k):
+                return replicated_spacecraft(k)
+
+            model = build()
             readings = _spacecraft_readings(k, plan_batch)
         else:
-            model = (chain if pt["family"] == "chain" else tree)(pt["size"])
+            fam = chain if pt["family"] == "chain" else tree
+
+            def build(fam=fam):
+                return fam(pt["size"])
+
+            model = build()
             readings = _truth_readings(model, plan_batch, seed=pt["size"])
+        build_first = time.perf_counter() - t0
         cands = "singles"
         if pt["axis"] == "candidates":
             from scs_jax.suspensions import candidate_masks
@@ -248,19 +302,52 @@ def main(argv=None):
             pairs = [n for n in candidate_masks(model, "pairs")[0] if "+" in n]
             pick = np.random.default_rng(0).choice(len(pairs), pt["size"], replace=False)
             cands = list(model.candidate_names) + [tuple(pairs[i].split("+")) for i in sorted(pick)]
-        rec = measure(
-            model,
-            readings,
-            cands,
-            max_units=args.max_planned_units,
-            vmap_batch=64 if model.n_objects > 300 else 256,
-            plan_batch=plan_batch,
-        )
+        fams, d = measure_families(model, readings, cands, plan_batch=plan_batch, rebuild=build)
+        rec = {
+            "objects": model.n_objects,
+            "candidates": int(d.suspects.shape[1]),
+            "relations": len(model.relations),
+            "nodes": model.n_nodes,
+            "build_and_readings_s": build_first,
+            **fams,
+        }
+        if model.n_objects <= args.old_max_objects:
+            # The previous kernels (per-relation lanes detection, vmap over masks, the
+            # unrolled planned kernel), for the before/after columns.
+            old = measure(
+                model,
+                readings,
+                cands,
+                max_units=args.max_planned_units,
+                vmap_batch=64 if model.n_objects > 300 else 256,
+                plan_batch=plan_batch,
+            )
+            rec |= {f"old_{k}": v for k, v in old.items() if k not in rec}
+        import resource
+
+        rec["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         print(json.dumps({**pt, **rec}), file=sys.stderr, flush=True)
         return rec
 
+    if args.point is not None:  # one point in this (fresh) process
+        print(json.dumps(evaluate(json.loads(args.point))))
+        return None
+
+    def fresh(pt):
+        """A point in its own process: cold compiles, and its own peak memory."""
+        import subprocess
+
+        cmd = [sys.executable, __file__, "--point", json.dumps(pt)]
+        cmd += ["--old-max-objects", str(args.old_max_objects)]
+        cmd += ["--max-planned-units", str(args.max_planned_units)]
+        cmd += ["--quick"] if args.quick else []
+        done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if done.returncode:
+            raise RuntimeError(f"point {pt} failed:\n{done.stderr[-3000:]}")
+        return json.loads(done.stdout.strip().splitlines()[-1])
+
     out = Path(args.out) if args.out else None
-    recs = sweep(points, evaluate, None if out is None else out / "scaling.jsonl", desc="scaling")
+    recs = sweep(points, fresh, None if out is None else out / "scaling.jsonl", desc="scaling")
     rows = [{**r["point"], **r["result"]} for r in recs]
     summary = {"machine": str(jax.devices()[0]), "jax": jax.__version__, "rows": rows}
     summary["fits"] = _fits(rows)
@@ -277,13 +364,20 @@ def _fits(rows):
     fits = {}
     for fam in ("chain", "tree", "spacecraft"):
         sub = [r for r in rows if r["family"] == fam and r["axis"] == "model"]
-        for key in ("detect_us", "vmap_us", "planned_us", "planned_compile_s"):
+        for key in (
+            "diagnose_us",
+            "first_call_s",
+            "old_detect_us",
+            "old_vmap_us",
+            "old_planned_us",
+            "old_planned_compile_s",
+        ):
             pts = [(r["objects"], r[key]) for r in sub if key in r and r[key] > 0]
             if len(pts) >= 2:
                 x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
                 fits[f"{fam}.{key}"] = float(np.polyfit(x, y, 1)[0])
     sub = [r for r in rows if r["axis"] == "candidates"]
-    for key in ("vmap_us", "planned_us"):
+    for key in ("diagnose_us", "old_planned_us"):
         pts = [(r["candidates"], r[key]) for r in sub if key in r]
         if len(pts) >= 2:
             x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
@@ -299,8 +393,17 @@ def _plot(rows, path):
         import matplotlib.pyplot as plt
     except ImportError:
         return
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
-    style = {"vmap_us": "o--", "planned_us": "s-", "detect_us": "^:"}
+    fig, (ax1, ax2, ax3) = plt.subplots(1, 3, figsize=(15, 4.2))
+    for fam, color in (("chain", "C0"), ("tree", "C1"), ("spacecraft", "C2")):
+        sub = [r for r in rows if r["family"] == fam and r["axis"] == "model"]
+        for key, st in (("first_call_s", "s-"), ("old_planned_compile_s", "x:")):
+            pts = [(r["objects"], r[key]) for r in sub if key in r]
+            if pts:
+                ax3.loglog(*zip(*pts, strict=True), st, color=color, label=f"{fam} {key}")
+    ax3.set_xlabel("objects")
+    ax3.set_ylabel("s (first diagnose: compile + run; old: planned compile)")
+    ax3.legend(fontsize=7)
+    style = {"diagnose_us": "s-", "old_vmap_us": "o--", "old_planned_us": "x:"}
     for fam, color in (("chain", "C0"), ("tree", "C1"), ("spacecraft", "C2")):
         sub = [r for r in rows if r["family"] == fam and r["axis"] == "model"]
         for key, st in style.items():
