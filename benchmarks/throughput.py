@@ -272,6 +272,37 @@ def main(argv=None) -> dict:
             "pairs_needing_joint_work": sum(bool(c.nodes) for c in psched.composed),
         }
     )
+    # Issue 11: the same diagnose() end to end, unrolled kernels (before) vs family
+    # kernels (after, the default), first call (compile + run) and warm rate.
+    for cands in ("singles", "pairs"):
+        timed = {}
+        for method in ("unrolled", "planned"):
+            jax.clear_caches()  # each compiles from scratch (no persistent cache either)
+            timed[method] = _time(
+                lambda c=cands, m=method: (
+                    diagnose(model, r32, pfa=pfa, candidates=c, method=m).suspects
+                ),
+                args.repeat,
+            )
+        changes.append(
+            _change(
+                f"relation families, planned isolation as data ({cands}, diagnose end to end)",
+                "unrolled",
+                timed["unrolled"],
+                "families",
+                timed["planned"],
+                head,
+            )
+        )
+    # Compile once: a rebuilt model and a new batch size reuse the compiled kernels.
+    t0 = time.perf_counter()
+    jax.block_until_ready(diagnose(spacecraft_model(p), r32, pfa=pfa).suspects)
+    rebuilt_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    jax.block_until_ready(diagnose(model, r32[: head - 1234], pfa=pfa).suspects)
+    new_batch_s = time.perf_counter() - t0
+    compile_once = {"rebuilt_model_first_call_s": rebuilt_s, "new_batch_size_call_s": new_batch_s}
+    log(compile_once)
     for c in changes:
         log(c)
 
@@ -284,7 +315,7 @@ def main(argv=None) -> dict:
             "candidates": "singles+groups",
             "n_candidates": len(d.candidate_names),
             "detected": float(np.mean(d.detected)),
-            "method": "auto (planned)",
+            "method": "auto (planned: family kernels)",
         },
         "jax_diagnoses_per_s": jax_rate,
         "reference_diagnoses_per_s": ref_rate,
@@ -298,6 +329,7 @@ def main(argv=None) -> dict:
         "compile_s": compile_s,
         "peak_rss_mb": _peak_rss_mb(),
         "modes": modes,
+        "compile_once": compile_once,
         "changes": changes,
         "runs": runs,
     }
