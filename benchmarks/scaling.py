@@ -168,9 +168,12 @@ def measure_families(model, readings, candidates, *, plan_batch: int, rebuild=No
     from scs_jax import diagnose
 
     r = jnp.asarray(readings[:plan_batch], jnp.float32)
+    # A family-wise false-alarm rate of ~5 % per trial, so that big models still
+    # isolate their one fault (at 0.001 per node, a 5,000-node chain alarms ~5 times).
+    pfa = min(1e-3, 0.05 / model.n_nodes)
 
     def run(m):
-        d = diagnose(m, r, pfa=0.001, candidates=candidates)
+        d = diagnose(m, r, pfa=pfa, candidates=candidates)
         jax.block_until_ready(d.suspects)
         return d
 
@@ -186,6 +189,7 @@ def measure_families(model, readings, candidates, *, plan_batch: int, rebuild=No
         "diagnoses_per_s": plan_batch / warm,
         "detected_frac": float(np.mean(np.asarray(d.detected))),
         "isolated_frac": float(np.mean(np.asarray(d.isolated))),
+        "pfa": pfa,
     }
     if rebuild is not None:
         t0 = time.perf_counter()
