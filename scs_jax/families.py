@@ -34,7 +34,7 @@ from jax import Array
 from .messages import with_fields
 from .model import CompiledModel
 
-__all__ = ["Families", "Kind", "families"]
+__all__ = ["Families", "Kind", "cheap_key", "families"]
 
 _NAMING = ("name", "inputs", "outputs")
 
@@ -141,6 +141,11 @@ def _cheap_key(comp, local: int, names: tuple[str, ...], n_src: int):
         (f, np.shape(getattr(comp, f)), str(np.asarray(getattr(comp, f)).dtype)) for f in names
     )
     return (type(comp), static, shapes, local, n_src)
+
+
+def cheap_key(comp, local: int, n_src: int):
+    """The build step's grouping key of relation `local` of `comp` (hashable)."""
+    return _cheap_key(comp, local, _array_field_names(comp), n_src)
 
 
 def _field_dtype(value, dtype):

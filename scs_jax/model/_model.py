@@ -214,12 +214,12 @@ class Model:
         if not comps:
             raise ValueError("Model has no components: add at least one.")
 
-        touched = []
+        touched: dict[str, None] = {}
         for c in comps:
             ports = c.inputs + c.outputs
             if len(set(ports)) != len(ports):
                 raise ValueError(f"Component {c.name!r} uses a node twice among its ports {ports}.")
-            touched += [p for p in ports if p not in touched]
+            touched.update((p, None) for p in ports)  # a dict: ordered, O(1) membership
         if self.nodes is None:
             node_names = tuple(touched)
         else:
@@ -274,10 +274,21 @@ class Model:
                         f"Relation {label!r} must read and write the component's own nodes "
                         f"{sorted(ports)}, and not write a node it reads."
                     )
+                rels.append((ci, li, r))
+        # Trace each relation function once per kind (`scs_jax.families`: same class,
+        # static fields and field shapes): its first and last member, not all of them
+        # (tracing every relation of a 10,000-object model took most of its build).
+        from ..families import cheap_key
+
+        kinds: dict = {}
+        for ci, li, r in rels:
+            kinds.setdefault(cheap_key(comps[ci], li, len(r.sources)), []).append((ci, li, r))
+        for members in kinds.values():
+            for ci, _, r in {id(m): m for m in (members[0], members[-1])}.values():
+                label = _label(comps[ci].name, r)
                 _check_scalar_fn(label, r.fn, len(r.sources), "function")
                 if callable(r.q):
                     _check_scalar_fn(label, r.q, len(r.sources), "process noise q")
-                rels.append((ci, li, r))
 
         sensors_at = [[] for _ in node_names]
         for si, s in enumerate(sensors):
