@@ -201,9 +201,12 @@ def diagnose(
         compact: isolate only the detected trials (gathered; identical results, since
             an undetected trial has no suspects). False isolates every trial.
         chunk: trials per isolation call (fixed, so isolation compiles once); default
-            256 for "vmap", 4096 for "planned", the global mode's own otherwise.
-        method: the one-pass kernel, "auto" (default), "planned" or "vmap"
-            (`scs_jax.modes.OnePass`); all give the same diagnoses.
+            256 for "vmap", 4096 for "unrolled", per program for "planned" (4096, fewer
+            when its [rows, trials] values would pass 8M), the global mode's own otherwise.
+        method: the one-pass kernel: "auto" (default) = "planned" (family kernels:
+            relations of one kind as one call, the plan as index tables), "unrolled"
+            (the same plan traced per candidate) or "vmap" (`scs_jax.modes.OnePass`);
+            all give the same diagnoses.
         mode: how a suspension is checked: "one_pass" (the thesis's node propagation,
             default), "global" (`scs_jax.modes.GlobalParity`: the whole model as one
             least-squares system, loops and shared readings exact), or a mode object.
