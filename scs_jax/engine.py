@@ -227,20 +227,21 @@ def diagnose(
     table = _table(model, test, mode, readings.dtype)
     place = (lambda t: t) if devices is None else (lambda t: shard_trials(t, devices))
     found = mode.detect(model, readings, p, test, table, place)
-    detected = jnp.any(found.tests.reject, axis=-1)
-    which = np.flatnonzero(np.asarray(detected)) if compact else np.arange(readings.shape[0])
+    # Bookkeeping on the host (NumPy): jnp here would compile per batch size.
+    detected = np.any(np.asarray(found.tests.reject), axis=-1)
+    which = np.flatnonzero(detected) if compact else np.arange(readings.shape[0])
     consistent = np.zeros((readings.shape[0], len(names)), dtype=bool)
     if which.size:
-        sub = jax.tree.map(lambda a: a[which], (readings, p))
+        sub = jax.tree.map(lambda a: np.asarray(a)[which], (readings, p))
         carry = None if found.carry is None else found.carry.take(which)
         consistent[which] = mode.isolate(
             model, *sub, masks, test, table, chunk=chunk, place=place, carry=carry
         )
-    suspects = jnp.asarray(consistent) & detected[:, None]
+    suspects = consistent & detected[:, None]
     return Diagnosis(
-        detected,
-        suspects,
-        jnp.any(suspects, axis=-1),
+        jnp.asarray(detected),
+        jnp.asarray(suspects),
+        jnp.asarray(np.any(suspects, axis=-1)),
         found.tests,
         names,
         mode.test_names(model),

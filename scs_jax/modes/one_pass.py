@@ -229,7 +229,7 @@ class OnePass(AbstractMode):
             return np.asarray(_blockwise(kernel, readings, params, size, place))
         # Trials whose readings are all finite may use the smaller closures of
         # `planned.plan(complete=True)`; the others need the general ones.
-        finite = np.asarray(jnp.all(jnp.isfinite(readings), axis=1))
+        finite = np.all(np.isfinite(np.asarray(readings)), axis=1)
         if finite.all() and not composes(masks):
             # The complete-readings closures are never larger; the general schedule
             # (O(n²) on a sensed chain) is not needed.
@@ -262,23 +262,17 @@ class OnePass(AbstractMode):
 
 def _blockwise(kernel, readings, params, size: int, place):
     """kernel over fixed blocks of `size` trials (the last padded by repetition), so it
-    compiles once whatever the batch size; the blocks' results stay on the device."""
+    compiles once whatever the batch size. Splitting, padding and joining happen on the
+    host (NumPy): on the device each new batch size would compile its own slices."""
     n = readings.shape[0]
+    readings, params = jax.tree.map(np.asarray, (readings, params))
     outs = []
     for start in range(0, n, size):
-        stop = min(start + size, n)
-        if stop - start == size:
-            sub = jax.tree.map(lambda a, start=start: a[start : start + size], (readings, params))
-        else:
-            take = np.minimum(np.arange(start, start + size), n - 1)
-            sub = jax.tree.map(lambda a, take=take: a[take], (readings, params))
-        out = kernel(*place(sub))
-        outs.append(
-            out if stop - start == size else jax.tree.map(lambda a, k=stop - start: a[:k], out)
-        )
-    if len(outs) == 1:
-        return outs[0]
-    return jax.tree.map(lambda *a: jnp.concatenate(a), *outs)
+        take = np.minimum(np.arange(start, start + size), n - 1)
+        sub = jax.tree.map(lambda a, take=take: a[take], (readings, params))
+        outs.append(kernel(*place(sub)))
+    joined = jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a])[:n], *outs)
+    return jax.tree.map(jnp.asarray, joined)
 
 
 def _detect_unrolled(model, readings, params, test, table, place) -> NodeStats:
