@@ -131,6 +131,50 @@ class CompiledModel(eqx.Module):
         P(FA); `build` warns of the certain ones with `SharedReadingWarning`)."""
         return [r.message() for r in shared_readings(self)]
 
+    def __repr__(self) -> str:
+        return (
+            f"CompiledModel({len(self.component_names)} components, {self.n_sensors} sensors, "
+            f"{len(self.group_names)} groups, {self.n_nodes} nodes, "
+            f"{len(self.relations)} relations{', with a loop' if self.loop else ''})"
+        )
+
+    def summary(self) -> str:
+        """A text summary: sizes, every node's values and dof (one-pass, all values
+        available), and warnings (nodes never tested, sensors that add nothing, a loop,
+        shared readings)."""
+        from ..families import families
+
+        n_kinds = len(families(self, jnp.result_type(float)).kinds)
+        readers = {src.node for spec in self.relations for src in spec.sources}
+        lines = [
+            repr(self),
+            f"{n_kinds} kinds of relation; {len(self.candidate_names)} default candidates "
+            f"(components, sensors, groups); nodes tested: "
+            f"{sum(len(v) >= 2 for v in self.slots)} of {self.n_nodes}",
+            "",
+            f"{'node':<24} {'values':>6} {'dof':>4}  sensors",
+        ]
+        warnings = []
+        for v, name in enumerate(self.node_names):
+            values = len(self.slots[v])
+            sensors = [self.sensor_names[k] for k in self.slots[v] if k < self.n_sensors]
+            lines.append(f"{name:<24} {values:>6} {max(values - 1, 0):>4}  {', '.join(sensors)}")
+            if values == 0:
+                warnings.append(f"node {name!r} has no value (no sensor, no relation into it)")
+            elif values == 1:
+                warnings.append(f"node {name!r} has one value: it is never tested")
+            if values == len(sensors) == 1 and v not in readers:
+                warnings.append(
+                    f"sensor {sensors[0]!r} adds nothing: no other value at {name!r} to check "
+                    "it against, and no relation reads it"
+                )
+        if self.loop:
+            warnings.append(self.loop)
+        warnings += self.lint()
+        lines += ["", "warnings:" if warnings else "warnings: none"]
+        lines += [f"  - {w}" for w in warnings]
+        return "\n".join(lines)
+
     def with_sigma(self, **sigmas: float) -> CompiledModel:
         """A copy with some sensors' σ replaced, by sensor name."""
         sig = np.asarray(self.sensor_sigma).copy()
