@@ -1,10 +1,12 @@
 """The one-pass mode: the thesis's node-by-node propagation (DESIGN.md, "Semantics").
 
-`propagate` and `check` handle one trial under one suspension mask. Detection is one
-jitted call over the batch (the lane-layout kernel of `scs_jax.lanes` for large
-batches, same decisions). Isolation runs the detected trials in fixed blocks, either
-vmapped over masks and trials here ("vmap"), or with `scs_jax.planned`, which
-recomputes only what each suspension changes; `method="auto"` picks per call.
+`propagate` and `check` handle one trial under one suspension mask (the semantics the
+kernels reproduce, and the "vmap" method). By default detection and isolation run the
+family kernels (`scs_jax.flat`) on index tables (`scs_jax.program`): relations of one
+kind as one call per level, each planned candidate recomputing only what its
+suspension changes (`scs_jax.planned.plan`), in fixed blocks of trials so that one
+compile serves every batch size. `method="unrolled"` is the earlier kernels
+(`scs_jax.lanes`, `scs_jax.planned.isolate`), traced relation by relation.
 """
 
 from __future__ import annotations
