@@ -398,22 +398,21 @@ def _plot(rows, path):
     except ImportError:
         return
     fig, (ax1, ax2, ax3) = plt.subplots(1, 3, figsize=(15, 4.2))
-    for fam, color in (("chain", "C0"), ("tree", "C1"), ("spacecraft", "C2")):
-        sub = [r for r in rows if r["family"] == fam and r["axis"] == "model"]
-        for key, st in (("first_call_s", "s-"), ("old_planned_compile_s", "x:")):
-            pts = [(r["objects"], r[key]) for r in sub if key in r]
-            if pts:
-                ax3.loglog(*zip(*pts, strict=True), st, color=color, label=f"{fam} {key}")
+
+    def by_model(ax, style, label):
+        for fam, color in (("chain", "C0"), ("tree", "C1"), ("spacecraft", "C2")):
+            sub = [r for r in rows if r["family"] == fam and r["axis"] == "model"]
+            for key, st in style.items():
+                pts = [(r["objects"], r[key]) for r in sub if key in r]
+                if pts:
+                    ax.loglog(*zip(*pts, strict=True), st, color=color, label=label(fam, key))
+
+    by_model(ax3, {"first_call_s": "s-", "old_planned_compile_s": "x:"}, "{} {}".format)
     ax3.set_xlabel("objects")
     ax3.set_ylabel("s (first diagnose: compile + run; old: planned compile)")
     ax3.legend(fontsize=7)
     style = {"diagnose_us": "s-", "old_vmap_us": "o--", "old_planned_us": "x:"}
-    for fam, color in (("chain", "C0"), ("tree", "C1"), ("spacecraft", "C2")):
-        sub = [r for r in rows if r["family"] == fam and r["axis"] == "model"]
-        for key, st in style.items():
-            pts = [(r["objects"], r[key]) for r in sub if key in r]
-            if pts:
-                ax1.loglog(*zip(*pts, strict=True), st, color=color, label=f"{fam} {key[:-3]}")
+    by_model(ax1, style, lambda fam, key: f"{fam} {key[:-3]}")
     ax1.set_xlabel("objects (components + sensors)")
     ax1.set_ylabel("µs per diagnosis (singles + groups)")
     ax1.legend(fontsize=7)

@@ -154,6 +154,13 @@ def _tests(prog: Program, flat: Flat, test: AbstractConsistencyTest, table: Arra
 TILE_VALUES = 1 << 14  # values per tile of node tests (x 9 bytes: ~300 kB)
 
 
+def _values(prog: Program, kinds, fields, sigma, readings, params, index) -> Flat:
+    """Every value of the program for the batch `readings` [B, n_sensors]."""
+    fields, trial = _trial_fields(fields, params, index, readings.shape[0])
+    start = _initial(prog, readings, sigma.astype(readings.dtype))
+    return _propagate(prog, kinds, fields, trial, start)
+
+
 @eqx.filter_jit
 def detect(
     prog: Program,
@@ -171,10 +178,8 @@ def detect(
 
     prog: `program.detection_program`; fields: per kind {field: [n_members, ...]}.
     """
-    dtype = readings.dtype
     batch = readings.shape[0]
-    fields, trial = _trial_fields(fields, params, index, batch)
-    flat = _propagate(prog, kinds, fields, trial, _initial(prog, readings, sigma.astype(dtype)))
+    flat = _values(prog, kinds, fields, sigma, readings, params, index)
     rej, stat, dof, thr, est, var = _tests(prog, flat, test, table, fit=True)
     node = prog.test_node
 
@@ -207,24 +212,8 @@ def isolate(
     n_nodes: int,
 ) -> Array:
     """[B, n_candidates] bool: every node consistent under that candidate."""
-    b = readings.shape[0]
-    if b > SUB and b % SUB == 0:
-        # Sub-blocks of SUB trials keep the flat arrays in cache.
-        split = jax.tree.map(lambda a: a.reshape(b // SUB, SUB, *a.shape[1:]), (readings, params))
-        out = jax.lax.map(
-            lambda rp: _isolate(iso, kinds, fields, sigma, *rp, index, test, table, n_nodes), split
-        )
-        return out.reshape(b, -1)
-    return _isolate(iso, kinds, fields, sigma, readings, params, index, test, table, n_nodes)
-
-
-SUB = 1 << 30
-
-
-def _isolate(iso, kinds, fields, sigma, readings, params, index, test, table, n_nodes):
-    prog, dtype, batch = iso.program, readings.dtype, readings.shape[0]
-    fields, trial = _trial_fields(fields, params, index, batch)
-    flat = _propagate(prog, kinds, fields, trial, _initial(prog, readings, sigma.astype(dtype)))
+    prog, batch = iso.program, readings.shape[0]
+    flat = _values(prog, kinds, fields, sigma, readings, params, index)
     (rej,) = _tests(prog, flat, test, table, fit=False)
     rej = jnp.concatenate([rej, jnp.zeros((1, batch), bool)])  # the padding test
     nominal = rej[iso.nominal]  # [n_nodes, B]
