@@ -52,11 +52,10 @@ _NAN2 = [math.nan, math.nan]
 # ------------------------------------------------------------------------------ rules
 
 
-def _positive(owner: str, name: str, value) -> int:
-    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
-        raise ValueError(f"{owner} {name} must be an int >= 1; got {value!r}")
-    if value < 1:
-        raise ValueError(f"{owner} {name} must be >= 1; got {value!r}")
+def _int(name: str, value, minimum: int = 1) -> int:
+    integer = isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
+    if not integer or value < minimum:
+        raise ValueError(f"{name} must be an int >= {minimum}; got {value!r}")
     return int(value)
 
 
@@ -102,8 +101,8 @@ class MofN:
     n: int
 
     def __post_init__(self):
-        object.__setattr__(self, "m", _positive("MofN", "m", self.m))
-        object.__setattr__(self, "n", _positive("MofN", "n", self.n))
+        object.__setattr__(self, "m", _int("MofN m", self.m))
+        object.__setattr__(self, "n", _int("MofN n", self.n))
         if self.m > self.n:
             raise ValueError(
                 f"MofN m must be <= n (m of the last n steps); got m={self.m}, n={self.n}: "
@@ -130,7 +129,7 @@ class Consecutive:
     k: int
 
     def __post_init__(self):
-        object.__setattr__(self, "k", _positive("Consecutive", "k", self.k))
+        object.__setattr__(self, "k", _int("Consecutive k", self.k))
 
     @property
     def name(self) -> str:
@@ -192,11 +191,12 @@ class SeriesVerdict(NamedTuple):
     final_suspects: np.ndarray  # [B, C] bool: candidates isolating at the last step
 
 
-def _array(name: str, x, dtype: str, shape: str, ndim: int) -> np.ndarray:
+def _array(name: str, x, shape: str, kind: type = np.bool_) -> np.ndarray:
+    """`x` as an array of `kind` (bool or integer) with the rank of `shape`, else raise."""
     a = np.asarray(x)
-    kind = {"a bool": a.dtype == np.bool_, "an int": np.issubdtype(a.dtype, np.integer)}[dtype]
-    if not kind or a.ndim != ndim:
-        raise ValueError(f"{name} must be {dtype} array {shape}; got shape {a.shape} {a.dtype}")
+    if not np.issubdtype(a.dtype, kind) or a.ndim != shape.count(",") + 1:
+        what = "a bool" if kind is np.bool_ else "an int"
+        raise ValueError(f"{name} must be {what} array {shape}; got shape {a.shape} {a.dtype}")
     return a
 
 
@@ -207,8 +207,8 @@ def windowed(detected, suspects, detection=None, isolation=None) -> SeriesVerdic
     rule specs (see `rule`); isolation defaults to the detection rule, applied to each
     candidate's suspect sequence.
     """
-    det = _array("detected", detected, "a bool", "[B, T]", 2)
-    sus = _array("suspects", suspects, "a bool", "[B, T, C]", 3)
+    det = _array("detected", detected, "[B, T]")
+    sus = _array("suspects", suspects, "[B, T, C]")
     if sus.shape[:2] != det.shape or det.shape[1] == 0:
         raise ValueError(
             f"suspects [B, T, C] must match detected [B, T] with T >= 1; got suspects "
@@ -232,8 +232,8 @@ def windowed(detected, suspects, detection=None, isolation=None) -> SeriesVerdic
 
 def nominal_steps(onset, n_steps: int) -> np.ndarray:
     """onset [B] int (-1: no fault) -> fault_free [B, n_steps] bool: steps before the onset."""
-    on = _array("onset", onset, "an int", "[B]", 1)
-    t = np.arange(_positive("nominal_steps", "n_steps", n_steps))
+    on = _array("onset", onset, "[B]", np.integer)
+    t = np.arange(_int("n_steps", n_steps))
     return (on[:, None] < 0) | (t < on[:, None])
 
 
@@ -268,8 +268,8 @@ def false_alarm_rate(alarm, fault_free, dt_s: float = 1.0, level: float = 0.95) 
     onsets_per_hour: alarm onsets per hour of fault-free time, n_steps·dt_s/3600 (exact
     Poisson interval). An onset fires at a fault-free step where the step before did not.
     """
-    al = _array("alarm", alarm, "a bool", "[B, T]", 2)
-    ok = _array("fault_free", fault_free, "a bool", "[B, T]", 2)
+    al = _array("alarm", alarm, "[B, T]")
+    ok = _array("fault_free", fault_free, "[B, T]")
     if ok.shape != al.shape:
         raise ValueError(f"fault_free must have alarm's shape {al.shape}; got {ok.shape}")
     if isinstance(dt_s, bool) or not isinstance(dt_s, int | float) or not 0 < dt_s < math.inf:
@@ -292,17 +292,6 @@ def false_alarm_rate(alarm, fault_free, dt_s: float = 1.0, level: float = 0.95) 
     }
 
 
-def _firsts(first, onset) -> tuple[np.ndarray, np.ndarray]:
-    f = _array("first", first, "an int", "[B]", 1)
-    on = _array("onset", onset, "an int", "[B]", 1)
-    if f.shape != on.shape or (f < -1).any() or (on < -1).any():
-        raise ValueError(
-            f"first and onset must be [B] int arrays of one shape, -1 or a step; got "
-            f"first {f.shape} min {f.min(initial=0)}, onset {on.shape} min {on.min(initial=0)}"
-        )
-    return f, on
-
-
 def _median_ci(x: np.ndarray, level: float) -> list[float]:
     """Order statistics [x_(j), x_(n+1-j)] with P(j <= Bin(n, 1/2) <= n-j) >= level."""
     n = x.size
@@ -321,7 +310,13 @@ def time_to(first, onset, level: float = 0.95) -> dict:
     n_early. mean_ci: t interval; median_ci: order-statistic (binomial) interval;
     p90: linear-interpolated 90th percentile.
     """
-    f, on = _firsts(first, onset)
+    f = _array("first", first, "[B]", np.integer)
+    on = _array("onset", onset, "[B]", np.integer)
+    if f.shape != on.shape or (f < -1).any() or (on < -1).any():
+        raise ValueError(
+            f"first and onset must be [B] int arrays of one shape, -1 or a step; got "
+            f"first {f.shape} min {f.min(initial=0)}, onset {on.shape} min {on.min(initial=0)}"
+        )
     level = _level(level)
     faulty = on >= 0
     found = faulty & (f >= on)
@@ -354,15 +349,14 @@ def missed_within(alarm, onset, deadline: int, level: float = 0.95) -> dict:
     deadline] (inclusive; steps past T - 1 are not recorded and count as not firing).
     Clopper–Pearson interval over the faulty trajectories.
     """
-    al = _array("alarm", alarm, "a bool", "[B, T]", 2)
-    on = _array("onset", onset, "an int", "[B]", 1)
+    al = _array("alarm", alarm, "[B, T]")
+    on = _array("onset", onset, "[B]", np.integer)
     if on.shape != al.shape[:1] or (on < -1).any() or (on >= al.shape[1]).any():
         raise ValueError(
             f"onset must be [B] = {al.shape[:1]}, each -1 (no fault) or a step < T = "
             f"{al.shape[1]}; got shape {on.shape}"
         )
-    if isinstance(deadline, bool) or not isinstance(deadline, int | np.integer) or deadline < 0:
-        raise ValueError(f"deadline must be an int >= 0 (steps after the onset); got {deadline!r}")
+    deadline = _int("deadline", deadline, 0)
     level = _level(level)
     faulty = on >= 0
     t = np.arange(al.shape[1])
@@ -374,7 +368,7 @@ def missed_within(alarm, onset, deadline: int, level: float = 0.95) -> dict:
         "p_missed_ci": ci,
         "n_faulty": int(faulty.sum()),
         "n_missed": int(missed.sum()),
-        "deadline": int(deadline),
+        "deadline": deadline,
         "level": level,
     }
 
@@ -385,9 +379,9 @@ def correct_isolation(suspects, truth, faulty, level: float = 0.95) -> dict:
     correct: suspects include a true candidate; exact: suspects are nonempty and all
     true; both with Clopper–Pearson intervals. mean_suspects: mean suspect count.
     """
-    sus = _array("suspects", suspects, "a bool", "[B, C]", 2)
-    tru = _array("truth", truth, "a bool", "[B, C]", 2)
-    fau = _array("faulty", faulty, "a bool", "[B]", 1)
+    sus = _array("suspects", suspects, "[B, C]")
+    tru = _array("truth", truth, "[B, C]")
+    fau = _array("faulty", faulty, "[B]")
     if tru.shape != sus.shape or fau.shape != sus.shape[:1]:
         raise ValueError(
             f"truth must have suspects' shape {sus.shape} and faulty [B] = {sus.shape[:1]}; "

@@ -82,10 +82,10 @@ def test_names_lengths_and_parsing():
     "make, match",
     [
         (lambda: MofN(4, 3), r"MofN m must be <= n.*m=4, n=3"),
-        (lambda: MofN(0, 5), r"MofN m must be >= 1; got 0"),
+        (lambda: MofN(0, 5), r"MofN m must be an int >= 1; got 0"),
         (lambda: MofN(True, 5), r"MofN m must be an int >= 1; got True"),
         (lambda: MofN(2, 3.0), r"MofN n must be an int >= 1; got 3.0"),
-        (lambda: Consecutive(0), r"Consecutive k must be >= 1"),
+        (lambda: Consecutive(0), r"Consecutive k must be an int >= 1; got 0"),
         (lambda: Consecutive(False), r"Consecutive k must be an int"),
         (lambda: rule("3 of 5"), r"rule must be .*'3-of-5'.*got '3 of 5'"),
         (lambda: rule("5-of-3"), r"MofN m must be <= n"),
@@ -272,7 +272,10 @@ def test_correct_isolation_by_hand():
         (lambda: time_to(np.array([1.0]), np.array([0])), r"first must be an int array \[B\]"),
         (lambda: time_to(np.array([1]), np.array([0]), level=95), r"level must be .* \(0, 1\)"),
         (lambda: missed_within(np.ones((2, 3), bool), np.array([0, 3]), 1), r"step < T = 3"),
-        (lambda: missed_within(np.ones((2, 3), bool), np.array([0, 1]), -1), r"deadline must"),
+        (
+            lambda: missed_within(np.ones((2, 3), bool), np.array([0, 1]), -1),
+            r"deadline must be an int >= 0",
+        ),
         (lambda: missed_within(np.ones((2, 3), bool), np.array([0, 1]), True), r"deadline"),
         (
             lambda: false_alarm_rate(np.ones((2, 3), bool), np.ones((3, 2), bool)),
@@ -292,7 +295,7 @@ def test_correct_isolation_by_hand():
             ),
             r"truth must have suspects' shape",
         ),
-        (lambda: nominal_steps(np.array([0]), 0), r"n_steps must be >= 1"),
+        (lambda: nominal_steps(np.array([0]), 0), r"n_steps must be an int >= 1"),
     ],
 )
 def test_bad_metric_inputs_raise(call, match):
