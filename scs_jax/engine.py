@@ -230,14 +230,20 @@ def diagnose(
     # Bookkeeping on the host (NumPy): jnp here would compile per batch size.
     detected = np.any(np.asarray(found.tests.reject), axis=-1)
     which = np.flatnonzero(detected) if compact else np.arange(readings.shape[0])
-    consistent = np.zeros((readings.shape[0], len(names)), dtype=bool)
-    if which.size:
-        sub = jax.tree.map(lambda a: np.asarray(a)[which], (readings, p))
-        carry = None if found.carry is None else found.carry.take(which)
-        consistent[which] = mode.isolate(
-            model, *sub, masks, test, table, chunk=chunk, place=place, carry=carry
-        )
-    suspects = consistent & detected[:, None]
+    suspects = isolate_rows(
+        mode,
+        model,
+        readings,
+        p,
+        masks,
+        test,
+        table,
+        which,
+        chunk=chunk,
+        place=place,
+        carry=found.carry,
+    )
+    suspects &= detected[:, None]
     return Diagnosis(
         jnp.asarray(detected),
         jnp.asarray(suspects),
@@ -250,6 +256,21 @@ def diagnose(
         mode.row_names(model),
         mode.name,
     )
+
+
+def isolate_rows(
+    mode, model, readings, params, masks, test, table, which, *, chunk, place, carry=None
+) -> np.ndarray:
+    """[batch, n_masks] bool: `mode.isolate` on the trials `which` (host indices), False
+    on the others. `carry`: the detection's carry of the whole batch, or None."""
+    consistent = np.zeros((readings.shape[0], masks.shape[0]), dtype=bool)
+    if which.size:
+        sub = jax.tree.map(lambda a: np.asarray(a)[which], (readings, params))
+        carry = None if carry is None else carry.take(which)
+        consistent[which] = mode.isolate(
+            model, *sub, masks, test, table, chunk=chunk, place=place, carry=carry
+        )
+    return consistent
 
 
 def _pfa_vector(model: CompiledModel, pfa, tests: Sequence[str] | None = None) -> np.ndarray:

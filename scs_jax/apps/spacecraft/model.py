@@ -78,7 +78,8 @@ class Dynamics(AbstractComponent):
     other force).
 
     With `position=True` (the unsplit dynamics of Fig. 18) it also outputs
-    r = r0 + v0 dt + a dt² / 2 from the same forces.
+    r = r0 + v0 dt + a dt² / 2 from the same forces; r0_var, v0_var (the carried
+    values' variances, 0 in a single step) add r0_var + v0_var dt² to its Q.
     """
 
     name: str = eqx.field(static=True)
@@ -89,6 +90,8 @@ class Dynamics(AbstractComponent):
     dt: Array | float
     r0: Array | float
     v0: Array | float
+    r0_var: Array | float = 0.0
+    v0_var: Array | float = 0.0
 
     def relations(self) -> tuple[Relation, ...]:
         def accel(*f):
@@ -103,7 +106,7 @@ class Dynamics(AbstractComponent):
                     self.inputs,
                     self.outputs[1],
                     lambda *f: self.r0 + self.v0 * self.dt + accel(*f) * half,
-                    q_a * half**2,
+                    q_a * half**2 + self.r0_var + self.v0_var * self.dt**2,
                 )
             )
         return tuple(rels)
@@ -113,7 +116,10 @@ class Integrator(AbstractComponent):
     """r = r0 + v0 dt + a dt² / 2 and a = 2 (r − r0 − v0 dt) / dt² (Eqs. 4.22–4.26).
 
     r0, v0 are the previous step's estimates (thesis HM_Update): override them per
-    trial with `diagnose(..., params={"integrator_x": {"r0": ..., "v0": ...}})`.
+    trial with `diagnose(..., params={"integrator_x": {"r0": ..., "v0": ...}})`, or
+    carry them over a maneuver (`scs_jax.apps.spacecraft.series`). r0_var, v0_var are
+    their variances (0: known exactly, the single-step study's reading); they add
+    Q = r0_var + v0_var dt² to r, and Q / (dt² / 2)² to the reverse a.
     `reverse=False` drops a = … (Eq. 4.25), so no GPS value reaches the acceleration node.
     """
 
@@ -123,15 +129,19 @@ class Integrator(AbstractComponent):
     dt: Array | float
     r0: Array | float
     v0: Array | float
+    r0_var: Array | float = 0.0
+    v0_var: Array | float = 0.0
     reverse: bool = eqx.field(static=True, default=True)
 
     def relations(self) -> tuple[Relation, ...]:
         (a,), (r,) = self.inputs, self.outputs
         half = self.dt**2 / 2
-        fwd = Relation((a,), r, lambda acc: self.r0 + self.v0 * self.dt + acc * half)
+        q = self.r0_var + self.v0_var * self.dt**2
+        fwd = Relation((a,), r, lambda acc: self.r0 + self.v0 * self.dt + acc * half, q)
         if not self.reverse:
             return (fwd,)
-        return fwd, Relation((r,), a, lambda pos: (pos - self.r0 - self.v0 * self.dt) / half)
+        back = Relation((r,), a, lambda pos: (pos - self.r0 - self.v0 * self.dt) / half, q / half**2)
+        return fwd, back
 
 
 def spacecraft_model(
