@@ -125,9 +125,14 @@ def simulate_trial(
     sensor_bias: Array,
     *,
     dtype: jnp.dtype = jnp.float32,
+    r0: Array | None = None,
+    v0: Array | None = None,
 ) -> SimResult:
     """One trial: commands [11], stuck_off [11] bool, stuck_on [11] bool, sensor_bias
-    [n_sensors]. Pure and jittable; `simulate_keys` vmaps it. See the module docstring."""
+    [n_sensors]. Pure and jittable; `simulate_keys` vmaps it. See the module docstring.
+
+    `r0`, `v0` ([3] m, m/s) start the step elsewhere than `params.r0`, `params.v0`
+    (the default); `maneuver.simulate_maneuver` carries them from step to step."""
 
     def c(x):
         return jnp.asarray(x, dtype)
@@ -160,7 +165,8 @@ def simulate_trial(
         return (r + v * h + a * (h * h / 2), v + a * h), None
 
     steps = jnp.broadcast_to(accel, (n_sub, 3))
-    (position, velocity), _ = jax.lax.scan(step, (c(params.r0), c(params.v0)), steps)
+    start = (c(params.r0 if r0 is None else r0), c(params.v0 if v0 is None else v0))
+    (position, velocity), _ = jax.lax.scan(step, start, steps)
     # truth at the end of the step: the last (or only) draw
     thrust, thruster_force, env, total, accel = (
         x[-1] for x in (thrust, thruster_force, env, total, accel)
