@@ -5,6 +5,7 @@ hand for a noise-free all-ON maneuver (a = (216 - 2 · 216) / 10,000 = -0.0216 m
 x, 0 on y and z: thrusters 4-11 cancel), fault biases and activity patterns by hand.
 """
 
+import dataclasses
 import functools
 
 import jax
@@ -243,6 +244,7 @@ def test_intermittent_stuck_off_and_late_onset():
 
 def test_random_onsets():
     a = stuck_off(500, 5, (3, 7), seed=11)
+    assert isinstance(a, TimeFaults) and a.n_trials == 500
     assert a.onset.min() >= 3 and a.onset.max() <= 6
     assert set(a.onset.tolist()) == {3, 4, 5, 6}
     assert_equal(stuck_off(500, 5, (3, 7), seed=11).onset, a.onset)
@@ -304,6 +306,10 @@ def test_firing_schedules():
     assert_equal(firing_schedule(2000, pattern="random", seed=4, p_on=0.3), r)
 
 
+def _with_onset(onset):
+    return dataclasses.replace(no_fault(2), onset=onset)
+
+
 @pytest.mark.parametrize(
     ("make", "match"),
     [
@@ -324,10 +330,12 @@ def test_firing_schedules():
         (lambda: firing_schedule(3, pattern="random", p_on=1.5), r"p_on must be .* \[0, 1\]"),
         (lambda: no_fault(2).active(-1), "n_steps must be an int >= 0"),
         (
-            lambda: TimeFaults(
-                *(np.zeros(2, int),) * 3, np.zeros(2, int), np.zeros(2), *(np.zeros(2, int),) * 2
-            ),
-            "TimeFaults.onset must be >= 0 .-1: no fault.; trajectory 0",
+            lambda: _with_onset(np.zeros(2, int)),
+            "TimeFaults.onset must be -1 for none, else >= 0; trajectory 0 has 0",
+        ),
+        (
+            lambda: _with_onset(np.full(2, -1.0)),
+            "TimeFaults.onset must hold integer values; got float64",
         ),
     ],
 )

@@ -163,13 +163,24 @@ class TimeFaults(eqx.Module):
                 )
         if not all(isinstance(getattr(self, f), np.ndarray) for f in _FIELDS):
             return  # values are checked on numpy arrays only
+        for field in _FIELDS:
+            want = np.floating if field == "size" else np.integer
+            if not np.issubdtype(getattr(self, field).dtype, want):
+                raise ValueError(
+                    f"TimeFaults.{field} must hold {want.__name__} values; "
+                    f"got {getattr(self, field).dtype}."
+                )
         kind, thr, sen, onset = self.kind, self.thruster, self.sensor, self.onset
         checks = (
             ("kind", (kind < 0) | (kind >= len(FAULT_KINDS)), f"in 0..{len(FAULT_KINDS) - 1}"),
             ("thruster", (thr < -1) | (thr >= N_THRUSTERS), f"-1 or 0..{N_THRUSTERS - 1}"),
             ("sensor", (sen < -1) | (sen >= len(self.sensor_names)), "-1 or a sensor column"),
-            ("onset", np.where(kind == _NONE, onset != -1, onset < 0), ">= 0 (-1: no fault)"),
-            ("on_steps", self.on_steps < np.where(kind == _INTERMITTENT, 1, 0), ">= 1"),
+            ("onset", np.where(kind == _NONE, onset != -1, onset < 0), "-1 for none, else >= 0"),
+            (
+                "on_steps",
+                self.on_steps < np.where(kind == _INTERMITTENT, 1, 0),
+                ">= 1 for an intermittent fault",
+            ),
             ("off_steps", self.off_steps < 0, ">= 0"),
             ("size", ~np.isfinite(self.size), "finite"),
         )
