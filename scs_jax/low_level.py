@@ -30,6 +30,7 @@ with S = I − H (Hᵀ W H)⁻¹ Hᵀ W the parity projection (Eq. 2.7).
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -106,17 +107,19 @@ def _one(z: Array, var: Array, t_full: Array, t_loo: Array) -> LowLevel:
     )
 
 
-def _thresholds(pfa: Array, m: int) -> Array:
-    """[m]: T(pfa, dof) for dof = 0 … m − 1, with +inf at dof 0."""
-    t = chi2_threshold(pfa, jnp.arange(1, m, dtype=pfa.dtype))
-    return jnp.concatenate([jnp.full((1,), jnp.inf, pfa.dtype), t])
+@functools.partial(jax.jit, static_argnums=1)
+def _tables(pfas: Array, m: int) -> Array:
+    """[2, m]: T(pfa, dof) for (pfa, isolate_pfa) and dof = 0 … m − 1, +inf at dof 0."""
+    t = chi2_threshold(pfas[:, None], jnp.arange(1, m, dtype=pfas.dtype)[None, :])
+    return jnp.concatenate([jnp.full((2, 1), jnp.inf, pfas.dtype), t], axis=1)
 
 
 @jax.jit
-def _batch(readings: Array, sigma: Array, pfa: Array, isolate_pfa: Array) -> LowLevel:
-    m = sigma.shape[0]
-    t_full, t_loo = _thresholds(pfa, m), _thresholds(isolate_pfa, m)
-    return jax.vmap(_one, in_axes=(0, None, None, None))(readings, sigma**2, t_full, t_loo)
+def _batch(readings: Array, sigma: Array, tables: Array) -> LowLevel:
+    # The tables come in computed (one compile per m and dtype): a new batch size then
+    # compiles only this WLS kernel, not the chi-square inversion.
+    one = jax.vmap(_one, in_axes=(0, None, None, None))
+    return one(readings, sigma**2, tables[0], tables[1])
 
 
 # ------------------------------------------------------------------------------ public
@@ -149,7 +152,8 @@ def redundant_check(readings, sigma, pfa, *, isolate_pfa=None) -> LowLevel:
     isolate_pfa = pfa if isolate_pfa is None else isolate_pfa
     _check_scalar_pfa(isolate_pfa, "isolate_pfa")
     dtype = _dtype(readings, sigma)
-    return _batch(*(jnp.asarray(x, dtype) for x in (readings, sigma, pfa, isolate_pfa)))
+    tables = _tables(jnp.stack([jnp.asarray(p, dtype) for p in (pfa, isolate_pfa)]), m)
+    return _batch(jnp.asarray(readings, dtype), jnp.asarray(sigma, dtype), tables)
 
 
 def expected_lambda(sigma, j, bias) -> Array:
