@@ -26,6 +26,14 @@ Expected performance of a bias b on sensor j (all m sensors available):
     P(MD) = χ²ncdf(T(pfa, m − 1) | m − 1, λ)                    (Eq. 3.3)
 
 with S = I − H (Hᵀ W H)⁻¹ Hᵀ W the parity projection (Eq. 2.7).
+
+Shapes: readings [B, m] (m ≥ 2), sigma [m], pfa scalar; every `LowLevel` field is [B].
+Choices: statistic, dof, threshold and reject describe the whole available set; a set
+with dof = 0 has T = +inf and never rejects; isolation runs only on a rejected set, so
+with fewer than 3 available sensors (a duplex) a rejection always gives `suspect_set`;
+an isolated sensor's removal is final (the others were tested at `isolate_pfa`, not
+re-tested at `pfa`); with no sensor available, fused = NaN and fused_var = +inf, i.e. a
+missing reading for the constraint model.
 """
 
 from __future__ import annotations

@@ -76,7 +76,7 @@ def test_low_level_matches_numpy_wls_per_trial(isolate_pfa):
 def test_low_level_pfa_matches_nominal(name):
     sigma, pfa = SIGMAS[name], 0.05
     z = 7.0 + np.random.default_rng(2).normal(size=(N_MC, sigma.size)) * sigma
-    rate = float(jnp.mean(redundant_check(z, sigma, pfa).reject))
+    rate = np.mean(np.asarray(redundant_check(z, sigma, pfa).reject))
     assert abs(rate - pfa) < 4 * _se(pfa), (rate, pfa)
 
 
@@ -91,7 +91,7 @@ def test_low_level_pmd_matches_eq_3_3(name, j):
     np.testing.assert_allclose(pmd, 0.35, rtol=1e-10)
     z = np.random.default_rng(3).normal(size=(N_MC, m)) * sigma
     z[:, j] += bias
-    miss = 1 - float(jnp.mean(redundant_check(z, sigma, pfa).reject))
+    miss = 1 - np.mean(np.asarray(redundant_check(z, sigma, pfa).reject))
     assert abs(miss - pmd) < 4 * _se(pmd), (miss, pmd)
 
 
@@ -137,7 +137,7 @@ def test_low_level_duplex_cannot_isolate():
     z = np.random.default_rng(5).normal(size=(N_MC, 2)) * sigma
     z[:, 1] += 2.0
     r = redundant_check(z, sigma, 0.05)
-    assert float(jnp.mean(r.reject)) > 0.99
+    assert np.mean(np.asarray(r.reject)) > 0.99
     assert bool(jnp.all(r.isolated == -1)) and bool(jnp.all(r.suspect_set == r.reject))
     w = 1 / sigma**2
     np.testing.assert_allclose(r.fused, z @ w / w.sum(), rtol=1e-12)
