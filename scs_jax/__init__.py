@@ -5,6 +5,7 @@ readings: detection and isolation under every suspension at once.
 """
 
 from . import parity as parity
+from . import persistence as persistence
 from . import stats as stats
 from .consistency import AbstractConsistencyTest as AbstractConsistencyTest
 from .consistency import ChiSquare as ChiSquare
@@ -33,5 +34,8 @@ from .modes import AbstractMode as AbstractMode
 from .modes import GlobalParity as GlobalParity
 from .modes import OnePass as OnePass
 from .suspensions import candidate_masks as candidate_masks
+from .timeseries import Carry as Carry
+from .timeseries import SeriesDiagnosis as SeriesDiagnosis
+from .timeseries import diagnose_series as diagnose_series
 
 __version__ = "0.1.0"
