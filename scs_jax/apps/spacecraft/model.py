@@ -140,7 +140,8 @@ class Integrator(AbstractComponent):
         fwd = Relation((a,), r, lambda acc: self.r0 + self.v0 * self.dt + acc * half, q)
         if not self.reverse:
             return (fwd,)
-        back = Relation((r,), a, lambda pos: (pos - self.r0 - self.v0 * self.dt) / half, q / half**2)
+        inv = lambda pos: (pos - self.r0 - self.v0 * self.dt) / half  # noqa: E731
+        back = Relation((r,), a, inv, q / half**2)
         return fwd, back
 
 

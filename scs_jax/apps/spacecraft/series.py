@@ -61,7 +61,7 @@ def integrator_carry(
     if fix_every is not None and (
         isinstance(fix_every, bool) or not isinstance(fix_every, int) or fix_every < 1
     ):
-        raise ValueError(f"fix_every must be a positive number of steps or None; got {fix_every!r}.")
+        raise ValueError(f"fix_every must be a positive number of steps or None; got {fix_every}.")
     a_idx = np.array([model.node_index(f"a{ax}") for ax in AXES])
     r_idx = np.array([model.node_index(f"r{ax}") for ax in AXES])
     dt = float(p.dt_vhm)
