@@ -153,3 +153,63 @@ def test_series_bad_input():
         diagnose_series(model, z, keep="some")
     with pytest.raises(ValueError, match="given both as a fixed param and by the carry"):
         diagnose_series(model, z, carry=_carry(model, 0.0), params={"acc": {"b": np.zeros((3, 1))}})
+
+
+def _sampler(model, steps=12):
+    from scs_jax.montecarlo_series import SeriesTrials
+
+    def sample(keys, index):
+        n = keys.shape[0]
+        z = np.stack([np.asarray(jax.random.normal(k, (steps, 2))) for k in keys]) * [1.0, 2.0]
+        onset = np.where(index % 2 == 0, -1, index % 7)
+        t = np.arange(steps)
+        z[:, :, 1] += np.where((onset[:, None] >= 0) & (t >= onset[:, None]), 6.0, 0.0)
+        faulty = np.zeros((n, model.n_objects), bool)
+        faulty[onset >= 0, model.object_names.index("sy")] = True
+        return SeriesTrials(z, onset, faulty)
+
+    return sample
+
+
+def test_run_series_chunks_equal_one_run_and_persistence_metrics(capsys):
+    from scs_jax import persistence as ps
+    from scs_jax.montecarlo import trial_keys
+    from scs_jax.montecarlo_series import run_series, series_metrics
+
+    model = _small()
+    sample = _sampler(model)
+    kw = dict(rules=("per-step", "2-of-3"), deadline=3, pfa=0.02, seed=5)
+    whole = series_metrics(run_series(model, sample, 30, chunk_size=64, **kw))
+    chunked = series_metrics(run_series(model, sample, 30, chunk_size=8, progress=True, **kw))
+    assert whole == chunked
+    assert "trajectories [" in capsys.readouterr().err
+    # The same trajectories through diagnose_series and scs_jax.persistence directly.
+    trials = sample(trial_keys(5, 30), np.arange(30))
+    out = diagnose_series(model, trials.readings, pfa=0.02)
+    v = out.window("2-of-3")
+    free = ps.nominal_steps(trials.onset, 12)
+    fa = ps.false_alarm_rate(v.alarm, free)
+    got = whole["2-of-3"]
+    assert got["false_alarm"]["rate_per_step"] == fa["rate_per_step"]
+    assert got["false_alarm"]["onsets_per_hour"] == fa["onsets_per_hour"]
+    assert got["time_to_detect"] == ps.time_to(v.first_detection, trials.onset)
+    missed = ps.missed_within(v.alarm, trials.onset, 3)
+    assert got["missed_within_deadline"]["p_missed"] == missed["p_missed"]
+    truth = np.zeros((30, len(out.candidate_names)), bool)
+    truth[:, out.candidate_names.index("sy")] = True
+    iso = ps.correct_isolation(v.suspects, truth, trials.onset >= 0)
+    assert got["isolation_at_decision"]["correct"] == iso["correct"]
+    assert got["isolation_at_decision"]["exact"] == iso["exact"]
+
+
+def test_run_series_bad_sampler():
+    from scs_jax.montecarlo_series import SeriesTrials, run_series
+
+    model = _small()
+    with pytest.raises(TypeError, match="the sampler must return SeriesTrials"):
+        run_series(model, lambda k, i: np.zeros((len(i), 3, 2)), 4)
+    bad = lambda k, i: SeriesTrials(np.zeros((len(i), 3)), -np.ones(len(i), int), None)  # noqa: E731
+    with pytest.raises(ValueError, match=r"readings has shape \(4, 3\)"):
+        run_series(model, bad, 4)
+    with pytest.raises(ValueError, match="n_trajectories must be >= 0"):
+        run_series(model, _sampler(model), -1)
