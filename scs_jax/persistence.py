@@ -145,6 +145,7 @@ class Consecutive:
 
 
 Rule = PerStep | MofN | Consecutive
+"""A persistence rule: `PerStep`, `MofN` or `Consecutive` (what `rule` returns)."""
 
 _M_OF_N = re.compile(r"(\d+)(?:-of-|/)(\d+)")
 _CONSECUTIVE = re.compile(r"(\d+)-consecutive")

@@ -359,8 +359,8 @@ def diagnose_series(
             step's NodeStats: [B, T, n_tests] × 6).
 
     Returns:
-        A `SeriesDiagnosis`. Step t equals `diagnose(model, readings[:, t],
-        params=fixed ∪ carry.params(state_t))`.
+        A `SeriesDiagnosis`. Step t equals `diagnose` of that step's readings with
+        the fixed params merged with the carry's params of that step's state, exactly.
     """
     mode = resolve_mode(mode)
     z = _series_readings(model, readings)

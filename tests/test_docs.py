@@ -17,7 +17,18 @@ DOCS = Path(__file__).parents[1] / "docs"
 # The public modules, each on its own page (docs/api/NAME.rst); the ones still to come
 # are checked once they exist.
 PACKAGE = Path(scs_jax.__file__).parent
-MODULES = ["stats", "parity", "suspensions", "montecarlo", "tuning", "jaxconfig"] + [
+MODULES = [
+    "stats",
+    "parity",
+    "suspensions",
+    "montecarlo",
+    "tuning",
+    "jaxconfig",
+    "persistence",
+    "timeseries",
+    "montecarlo_series",
+    "low_level",
+] + [
     name for name in ("modes",) if (PACKAGE / name).is_dir() or (PACKAGE / f"{name}.py").exists()
 ]
 
