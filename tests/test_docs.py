@@ -28,9 +28,7 @@ MODULES = [
     "timeseries",
     "montecarlo_series",
     "low_level",
-] + [
-    name for name in ("modes",) if (PACKAGE / name).is_dir() or (PACKAGE / f"{name}.py").exists()
-]
+] + [name for name in ("modes",) if (PACKAGE / name).is_dir() or (PACKAGE / f"{name}.py").exists()]
 
 
 @pytest.fixture(scope="module")
