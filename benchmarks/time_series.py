@@ -249,7 +249,8 @@ def _plot(res: dict, path: Path) -> None:
             ax.plot(xs, ys, marker=marker, label=kind)
             for x, y, rule in zip(xs, ys, RULES, strict=True):
                 ax.annotate(rule, (x, y), fontsize=7)
-        ax.set_xlabel("false-alarm onsets per hour (nominal)")
+        ax.set_xscale("symlog", linthresh=0.1)
+        ax.set_xlabel("false-alarm onsets per hour (nominal; symlog)")
         ax.set_ylabel("median time to detect (steps)")
         ax.set_title(f"Persistence trade-off (P(FA) {PFA:g} per node)")
         ax.legend(fontsize=7)
