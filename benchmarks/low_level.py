@@ -21,11 +21,23 @@ trials and over the detected ones, mean suspects over detected faulty trials, an
 false-alarm rate on nominal trials, each rate with its 95 % Clopper-Pearson interval
 (`scipy.stats.binomtest(...).proportion_ci()`). Computation: diagnoses/s of each over
 the whole sweep (nominal + every ratio, one batch shape), timed `REPEATS` times after a
-first, compiling, pass (best kept; compile time = first pass − best), and candidates
-evaluated per trial: flat, its candidate count on the trials it detected; staged, the
-reduced model's candidate count on the trials its SCS detected (the low-level checks
-cost one WLS and m leave-one-out fits per set, not counted). Nominal trials use keys of
+first, compiling, pass (best kept; compile time = first pass − best; the repeats
+alternate flat and staged, so both see the same load), and candidates evaluated per
+trial: flat, its candidate count on the trials it detected; staged, the reduced model's
+candidate count on the trials its SCS detected (the low-level checks cost one WLS and m
+leave-one-out fits per set, not counted). Nominal trials use keys of
 `seed`, faulty ones keys of seed + 1 (the same noise at every ratio). Readings float32.
+
+What it shows (--quick, 500 + 500 trials, P(FA) 0.01): a duplex cannot isolate, so the
+biased fused value (0.91 of the bias, the MIMU's weight) still reaches SCS, which then
+detects on almost every trial the set rejected: no candidates are saved beyond the
+smaller model (46 against 49). The set's test is local, so a false alarm elsewhere no
+longer hides accel_x (correct isolation 0.95 against 0.85 at ratio 10), but the reduced
+node ax has one dof fewer (the fused value against the dynamics), so SCS cannot tell the
+accelerometers from the x thrust chain: about 8 suspects against 3 to 5. The set tests
+add false alarms (system rate 0.19 against 0.17, overlapping intervals). The thesis's
+saving needs ≥ 3 sensors per set, where the low level isolates and SCS sees a
+consistent value.
 
 Writes low_level.json and (with matplotlib) low_level.png into DIR (default
 results/low_level) and prints a summary table. The persistent compilation cache is left
@@ -101,24 +113,31 @@ def _sweep(run, batches):
     return out
 
 
-def _timed(run, batches) -> tuple[dict, dict]:
-    start = time.perf_counter()
-    result = _sweep(run, batches)
-    first = time.perf_counter() - start
-    best = np.inf
-    for _ in range(REPEATS):
+def _timed(runs: dict, batches) -> tuple[dict, dict]:
+    """Each run's results and timing: a first (compiling) pass each, then `REPEATS`
+    passes taken in turn (flat, staged, flat, ...), so both see the same machine load."""
+    results, first, best = {}, {}, {}
+    for name, run in runs.items():
         start = time.perf_counter()
-        _sweep(run, batches)
-        best = min(best, time.perf_counter() - start)
+        results[name] = _sweep(run, batches)
+        first[name], best[name] = time.perf_counter() - start, np.inf
+    for _ in range(REPEATS):
+        for name, run in runs.items():
+            start = time.perf_counter()
+            _sweep(run, batches)
+            best[name] = min(best[name], time.perf_counter() - start)
     n = sum(len(z) for z in batches.values())
     timing = {
-        "trials": n,
-        "first_pass_s": first,
-        "best_s": best,
-        "compile_s": first - best,
-        "diagnoses_per_s": n / best,
+        name: {
+            "trials": n,
+            "first_pass_s": first[name],
+            "best_s": best[name],
+            "compile_s": first[name] - best[name],
+            "diagnoses_per_s": n / best[name],
+        }
+        for name in runs
     }
-    return result, timing
+    return results, timing
 
 
 def study(trials: int, seed: int, pfa: float) -> dict:
@@ -128,8 +147,12 @@ def study(trials: int, seed: int, pfa: float) -> dict:
     stage = LowLevelStage(model, sets, pfa=pfa)
     batches = _batches(model, params, trials, seed)
 
-    flat, flat_t = _timed(lambda z: scs_jax.diagnose(model, z, pfa=pfa), batches)
-    staged, staged_t = _timed(lambda z: stage.diagnose(z, pfa=pfa), batches)
+    runs = {
+        "flat": lambda z: scs_jax.diagnose(model, z, pfa=pfa),
+        "staged": lambda z: stage.diagnose(z, pfa=pfa),
+    }
+    results, timing = _timed(runs, batches)
+    flat, staged = results["flat"], results["staged"]
     n_flat, n_red = len(model.candidate_names), len(stage.reduced.candidate_names)
     points = {"flat": {}, "staged": {}}
     for label in batches:
@@ -177,7 +200,7 @@ def study(trials: int, seed: int, pfa: float) -> dict:
             "device": str(jax.devices()[0]),
         },
         "points": points,
-        "timing": {"flat": flat_t, "staged": staged_t, "repeats": REPEATS},
+        "timing": {**timing, "repeats": REPEATS},
     }
 
 

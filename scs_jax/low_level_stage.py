@@ -30,11 +30,13 @@ sensors that remain (available and not isolated), the `fused_var` of the check. 
 reduced model carries the whole set's fused σ, right for complete readings with nothing
 isolated (every duplex trial with all its readings: a duplex never isolates). Trials
 where some set lost a sensor are diagnosed again on a copy of the reduced model with
-those sets' smaller-set σ (`CompiledModel.with_sigma`: same structure and kernels), one
-call per distinct pattern of remaining sensors (a handful; its trials padded to a power
-of two so that batch shapes, hence compilations, stay few), and their rows replace the
-first run's. So every trial is diagnosed with the σ its fused value has. A set with no
-sensor left gives a missing reading, whose σ does not matter.
+those sets' smaller-set σ (only `sensor_sigma` changes, as in `CompiledModel.with_sigma`:
+same structure, same compiled kernels), one call per distinct pattern of remaining
+sensors (a handful; its trials padded to a power of two so that batch shapes, hence
+compilations, stay few), and their rows replace those of the first run (which keeps the
+whole batch, one shape; those trials cost two diagnoses). So every trial is diagnosed
+with the σ its fused value has. A set with no sensor left gives a missing reading,
+whose σ does not matter.
 
 Choices: sets are validated when the stage is built (disjoint, ≥ 2 sensors of the
 model at one node, σ > 0, a set name new to the model, no group holding part of a set:
