@@ -13,6 +13,7 @@ EXPECT = {
     "01_single_node.ipynb": [],
     "02_spacecraft.ipynb": ["thruster_5", "detected"],
     "03_tuning.ipynb": [],
+    "04_time_series.ipynb": ["3-of-5", "time to detect"],
 }
 
 
