@@ -18,6 +18,7 @@ the sampler's output is checked before it is diagnosed (see docs/bad_input.md).
 
 from __future__ import annotations
 
+import concurrent.futures
 import errno
 import hashlib
 import inspect
@@ -571,6 +572,19 @@ class _Journal:
             self._unlock(0)
 
 
+def _parallel(executor, evaluate, points, first, keys, record, write) -> None:
+    """Run `evaluate` on the points of `keys` in `executor`; `write(key, record)` each
+    result here as it finishes. On an error the unfinished ones are cancelled."""
+    futures = {executor.submit(evaluate, points[first[k]]): k for k in keys}
+    try:
+        for fut in concurrent.futures.as_completed(futures):
+            k = futures[fut]
+            write(k, record(first[k], fut.result()))
+    finally:
+        for fut in futures:
+            fut.cancel()
+
+
 def _fsync_dir(path: Path) -> None:
     try:
         fd = os.open(path, os.O_RDONLY)
@@ -591,6 +605,7 @@ def sweep(
     *,
     progress: bool = True,
     desc: str = "sweep",
+    executor: concurrent.futures.Executor | None = None,
 ) -> list[dict]:
     """Evaluate every point, writing `{"point": …, "result": …}` lines to `path` (JSONL).
 
@@ -607,6 +622,12 @@ def sweep(
     - Processes sweeping into one file share it (a lock on `<path>.lock`): each point is
       evaluated by one of them and written once. (POSIX; without `fcntl`, one process
       per file.)
+    - `executor`: a `concurrent.futures.Executor` (a process or thread pool, a Dask
+      `Client.get_executor()`, Ray's): the points run there, many at once (`evaluate`
+      and the points must pickle for a process or cluster executor); this process
+      writes each result as it finishes, so the guarantees above hold. A point that
+      raises stops the sweep (the others still running are cancelled; what finished
+      is kept).
     """
     if not callable(evaluate):
         raise TypeError(f"evaluate must be callable(point) -> dict; got {evaluate!r}.")
@@ -631,8 +652,15 @@ def sweep(
         first.setdefault(_key(c), i)
     keys = [_key(c) for c in canon]
 
+    if executor is not None and not isinstance(executor, concurrent.futures.Executor):
+        raise TypeError(
+            f"executor must be a concurrent.futures.Executor or None; got {executor!r}."
+        )
+
     def evaluated(i: int) -> dict:
-        out = evaluate(points[i])
+        return record(i, evaluate(points[i]))
+
+    def record(i: int, out) -> dict:
         if not isinstance(out, Mapping):
             raise TypeError(
                 f"sweep: evaluate({canon[i]}) returned {type(out).__name__}, not a dict; "
@@ -651,9 +679,13 @@ def sweep(
     bar = Progress(len(first), desc, progress)
     if path is None:
         done = {}
+        if executor is not None:
+            _parallel(executor, evaluate, points, first, list(first), record, done.__setitem__)
+            bar.update(len(first))
         for k, i in first.items():
-            done[k] = evaluated(i)
-            bar.update()
+            if k not in done:
+                done[k] = evaluated(i)
+                bar.update()
         return [done[k] for k in keys]
     journal = _Journal(Path(path))
     try:
@@ -661,6 +693,24 @@ def sweep(
         bar.done = sum(k in journal.done for k in first)
         todo = [k for k in first if k not in journal.done]
         deferred = []
+        if executor is not None:
+            mine = [k for k in todo if journal.claim(k, False)]
+            deferred = [k for k in todo if k not in set(mine)]  # another process has them
+
+            def write(k, rec):
+                try:
+                    journal.append(k, rec)
+                finally:
+                    journal.release(k)
+                bar.update()
+
+            try:
+                _parallel(executor, evaluate, points, first, mine, record, write)
+            finally:
+                for k in mine:
+                    if k not in journal.done:
+                        journal.release(k)
+            todo = []
         for blocking, queue in ((False, todo), (True, deferred)):
             for k in queue:
                 if not journal.claim(k, blocking):
