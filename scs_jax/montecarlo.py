@@ -325,8 +325,9 @@ def run(
     chunk_size: int = 10_000,
     progress: bool = False,
     candidates: str | Sequence = "singles",
+    by_fault: bool = False,
     **diagnose_kwargs: Any,
-) -> Tally:
+) -> Tally | dict[str, Tally]:
     """Diagnose `n_trials` sampled trials in chunks and count them.
 
     Args:
@@ -336,6 +337,9 @@ def run(
         seed: an integer in [-2**63, 2**63).
         chunk_size: trials per chunk (memory bound), an integer >= 1. Results do not
             depend on it.
+        by_fault: also count per fault mode: returns {"all": Tally, "nominal": Tally,
+            "<faulty objects joined by +>": Tally, …} (`metrics` of each), in order of
+            first appearance.
         diagnose_kwargs: passed to `diagnose` (pfa=…, test=…, …).
 
     Options are checked before any trial is sampled; a bad one raises `TypeError` or
@@ -350,6 +354,8 @@ def run(
     seed = _seed(seed)
     if not isinstance(progress, bool):
         raise TypeError(f"progress must be True or False; got {progress!r}.")
+    if not isinstance(by_fault, bool):
+        raise TypeError(f"by_fault must be True or False; got {by_fault!r}.")
     _check_candidates(candidates)
     known = set(inspect.signature(diagnose).parameters) - {"model", *_RUN_OWNS}
     unknown = sorted(set(diagnose_kwargs) - known)
@@ -360,15 +366,31 @@ def run(
         )
     _, masks = candidate_masks(model, candidates)
     total = Tally()
+    modes: dict[str, Tally] = {}
     bar = Progress(n_trials, "trials", progress)
     for _, n, trials in _chunks(model, sampler, n_trials, seed, chunk_size):
         diag = diagnose(
             model, trials.readings, params=trials.params, candidates=candidates, **diagnose_kwargs
         )
         diag = jax.tree.map(lambda a, n=n: a[:n], diag)
-        total = total.merge(tally(diag, np.asarray(trials.faulty)[:n], masks))
+        faulty = np.asarray(trials.faulty, dtype=bool)[:n]
+        total = total.merge(tally(diag, faulty, masks))
+        if by_fault:
+            for name, rows in _fault_modes(model, faulty).items():
+                part = tally(jax.tree.map(lambda a, rows=rows: a[rows], diag), faulty[rows], masks)
+                modes[name] = modes.get(name, Tally()).merge(part)
         bar.update(n)
-    return total
+    return {"all": total, **modes} if by_fault else total
+
+
+def _fault_modes(model: CompiledModel, faulty: np.ndarray) -> dict[str, np.ndarray]:
+    """{fault mode name: trial rows}: "nominal", or the faulty objects joined by "+"."""
+    names = np.asarray(model.object_names, dtype=object)
+    keys = ["+".join(names[row]) or "nominal" for row in faulty]
+    out: dict[str, list[int]] = {}
+    for i, k in enumerate(keys):
+        out.setdefault(k, []).append(i)
+    return {k: np.asarray(v) for k, v in out.items()}
 
 
 # ------------------------------------------------------------------------------ sweeps

@@ -32,6 +32,21 @@ def test_chunked_equals_unchunked(setup):
     assert whole.detected > 250 and whole.correct > 200
 
 
+def test_run_by_fault_mode_adds_up_to_the_total(setup):
+    model, sample = setup
+    modes = run(model, sample, 600, seed=3, chunk_size=256, pfa=0.01, by_fault=True)
+    assert modes["all"] == run(model, sample, 600, seed=3, chunk_size=600, pfa=0.01)
+    assert list(modes) == ["all", "nominal", "accel_x", "thruster_5"]
+    parts = [modes[k] for k in ("nominal", "accel_x", "thruster_5")]
+    total = parts[0].merge(parts[1]).merge(parts[2])
+    assert total == modes["all"]
+    assert modes["nominal"].faulty == 0 and modes["nominal"].nominal == 300
+    assert modes["accel_x"].faulty == 150 and modes["accel_x"].nominal == 0
+    assert metrics(modes["thruster_5"])["pmd"][0] == 1 - modes["thruster_5"].detected / 150
+    with pytest.raises(TypeError, match="by_fault must be True or False"):
+        run(model, sample, 10, by_fault="yes")
+
+
 def test_metrics_match_hand_computation():
     t = Tally(
         nominal=1000,
