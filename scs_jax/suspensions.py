@@ -16,7 +16,7 @@ import numpy as np
 
 from .model import CompiledModel
 
-__all__ = ["candidate_masks"]
+__all__ = ["candidate_masks", "minimal"]
 
 
 def candidate_masks(
@@ -94,3 +94,29 @@ def _candidate_masks(
         for name in entry:
             masks[i, list(model.object_index(name))] = True
     return tuple("+".join(e) for e in entries), masks
+
+
+def minimal(model: CompiledModel, diagnosis, candidates="singles"):
+    """The diagnosis with only minimal suspects: a suspect whose suspension covers
+    another suspect's (a pair "a+b" when "a" alone is consistent; a group when one of
+    its members is) is dropped. `candidates`: what the diagnosis was run with.
+
+    Minimal diagnoses (de Kleer): every superset of a consistent suspension is
+    consistent too, so supersets add no information about which objects to suspect.
+    Returns a copy; `isolated` is unchanged (a minimal suspect remains).
+    """
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    names, masks = candidate_masks(model, candidates)
+    if tuple(names) != tuple(diagnosis.candidate_names):
+        raise ValueError(
+            "minimal: the diagnosis's candidates differ from candidate_masks(model, "
+            f"{candidates!r}); pass the candidates it was run with."
+        )
+    # covers[i, j]: candidate i suspends every object j does, and more.
+    inside = ~np.any(masks[None, :, :] & ~masks[:, None, :], axis=2)
+    covers = inside & (masks.sum(axis=1)[:, None] > masks.sum(axis=1)[None, :])
+    sus = np.asarray(diagnosis.suspects)
+    redundant = (sus.astype(np.int32) @ covers.T.astype(np.int32)) > 0
+    return eqx.tree_at(lambda d: d.suspects, diagnosis, jnp.asarray(sus & ~redundant))
