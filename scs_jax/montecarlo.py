@@ -211,6 +211,12 @@ class Progress:
                 self.stream.write("\n")
             self.stream.flush()
 
+    def note(self, text: str) -> None:
+        """Show `text` on the bar's line until the next update (e.g. while compiling)."""
+        if self.enabled and self.done < self.total:
+            self.stream.write(f"\r{self.desc} [{'':<30}] {self.done}/{self.total} {text}")
+            self.stream.flush()
+
 
 _SEED_RANGE = (-(2**63), 2**63)  # what `jax.random.PRNGKey` accepts
 
@@ -368,7 +374,9 @@ def run(
     total = Tally()
     modes: dict[str, Tally] = {}
     bar = Progress(n_trials, "trials", progress)
-    for _, n, trials in _chunks(model, sampler, n_trials, seed, chunk_size):
+    for start, n, trials in _chunks(model, sampler, n_trials, seed, chunk_size):
+        if start == 0:
+            bar.note(_COMPILING)
         diag = diagnose(
             model, trials.readings, params=trials.params, candidates=candidates, **diagnose_kwargs
         )
@@ -381,6 +389,9 @@ def run(
                 modes[name] = modes.get(name, Tally()).merge(part)
         bar.update(n)
     return {"all": total, **modes} if by_fault else total
+
+
+_COMPILING = "first chunk: compiling this model's kernels (cached afterwards)…"
 
 
 def _fault_modes(model: CompiledModel, faulty: np.ndarray) -> dict[str, np.ndarray]:

@@ -21,7 +21,7 @@ import numpy as np
 
 from . import persistence as ps
 from .model import CompiledModel
-from .montecarlo import Progress, _check_candidates, _count, _seed, trial_keys
+from .montecarlo import _COMPILING, Progress, _check_candidates, _count, _seed, trial_keys
 from .suspensions import candidate_masks
 from .timeseries import Carry, diagnose_series
 
@@ -171,6 +171,8 @@ def run_series(
         index = np.arange(start, min(start + chunk_size, n))
         trials = sampler(keys[index], index)
         _check_trials(trials, index.size, steps, model)
+        if start == 0:
+            bar.note(_COMPILING)
         steps = np.shape(trials.readings)[1]
         out = diagnose_series(
             model,

@@ -117,3 +117,11 @@ def test_interrupted_monte_carlo_sweep_equals_uninterrupted(setup, tmp_path):
     sweep(points[:1], evaluate, tmp_path / "part.jsonl", progress=False)
     resumed = sweep(points, evaluate, tmp_path / "part.jsonl", progress=False)
     assert json.dumps(resumed) == json.dumps(full)
+
+
+def test_progress_bar_says_it_is_compiling_before_the_first_chunk(setup, capsys):
+    model, sample = setup
+    run(model, sample, 40, seed=1, chunk_size=20, pfa=0.01, progress=True)
+    err = capsys.readouterr().err
+    first = err.index("compiling this model's kernels")
+    assert first < err.index("20/40") < err.index("40/40")

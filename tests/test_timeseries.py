@@ -182,7 +182,8 @@ def test_run_series_chunks_equal_one_run_and_persistence_metrics(capsys):
     whole = series_metrics(run_series(model, sample, 30, chunk_size=64, **kw))
     chunked = series_metrics(run_series(model, sample, 30, chunk_size=8, progress=True, **kw))
     assert whole == chunked
-    assert "trajectories [" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "trajectories [" in err and "compiling this model's kernels" in err
     # The same trajectories through diagnose_series and scs_jax.persistence directly.
     trials = sample(trial_keys(5, 30), np.arange(30))
     out = diagnose_series(model, trials.readings, pfa=0.02)
