@@ -217,17 +217,24 @@ def isolate(
     (rej,) = _tests(prog, flat, test, table, fit=False)
     rej = jnp.concatenate([rej, jnp.zeros((1, batch), bool)])  # the padding test
     nominal = rej[iso.nominal]  # [n_nodes, B]
-    n_nominal = jnp.sum(nominal, axis=0, dtype=jnp.int32)
-    # A single's verdict: its own nodes' rejects, or a nominal reject elsewhere.
-    own = _any(rej, iso.base_tests)
+    # A single's verdict: its own nodes' rejects, or a nominal reject elsewhere. As two
+    # small 0/1 matrix products (counts exact in float32): XLA:CPU gathers elementwise.
+    own = _count(rej, iso.base_tests, rej.shape[0]) > 0
     nominal_x = jnp.concatenate([nominal, jnp.zeros((1, batch), bool)])
-    mine = sum(
-        nominal_x[iso.base_nodes[:, k]].astype(jnp.int32) for k in range(iso.base_nodes.shape[1])
-    )
+    mine = _count(nominal_x, iso.base_nodes, nominal_x.shape[0])
+    n_nominal = jnp.sum(nominal, axis=0, dtype=jnp.float32)
     bad = own | (n_nominal[None] > mine)
     if iso.pair_a.shape[0]:
         bad = jnp.concatenate([bad, _pairs(iso, rej, nominal, n_nodes)])
     return ~bad[iso.rows].T
+
+
+def _count(flags: Array, rows: Array, n: int) -> Array:
+    """[m, B] float32: how many of flags[rows[i, :]] are set, for rows [m, K] of distinct
+    indices (padding: a row of flags that is all False)."""
+    w = jnp.zeros((rows.shape[0], n), jnp.float32)
+    w = w.at[jnp.arange(rows.shape[0])[:, None], rows].set(1.0)
+    return w @ flags.astype(jnp.float32)
 
 
 def _any(rej: Array, tests: Array) -> Array:
