@@ -10,6 +10,10 @@ repeated per trial or per suspension.
 - `ChiSquare` (SCS, thesis §2.1.2): D > T(P(FA), dof), T from Eq. 2.13.
 - `FixedThreshold` (FT, Fesq's Marple, §2.2.1): max − min > T.
 - `Percent` (Fesq's second variant): 100 · (max − min) / |x̄| > T, x̄ the plain mean.
+
+A valid value that is NaN (a relation that returned NaN) makes every test's statistic
++inf, so the node rejects, with its dof unchanged; so do a negative or NaN variance
+(`ChiSquare`) and values that overflow to inf − inf. A NaN never passes as consistent.
 """
 
 from __future__ import annotations
@@ -73,9 +77,11 @@ class ChiSquare(AbstractConsistencyTest):
 
 
 def _range(values: Array, valid: Array) -> Array:
+    """max − min of the valid values; +inf if one is NaN or they overflow (inf − inf)."""
     hi = jnp.max(jnp.where(valid, values, -jnp.inf))
     lo = jnp.min(jnp.where(valid, values, jnp.inf))
-    return jnp.where(jnp.sum(valid) >= 2, hi - lo, 0.0)
+    spread = hi - lo
+    return jnp.where(jnp.sum(valid) >= 2, jnp.where(jnp.isnan(spread), jnp.inf, spread), 0.0)
 
 
 def _dof(valid: Array) -> Array:

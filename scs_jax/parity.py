@@ -11,6 +11,11 @@ out and reduce the dof. Zero variances are legal (an exact value, e.g. a command
 software): exact values fix the estimate, the others are tested against it, and exact
 values that disagree give D = +inf (always rejected). Nothing divides by zero, and an
 invalid entry's value is never read, so a NaN there cannot leak into the result.
+
+A valid entry that cannot be weighed is an inconsistency, never a pass: in `node_wls`
+a NaN value (a relation that returned NaN, e.g. `log` of a negative reading), a
+negative or NaN variance (a callable `q` that returned one), or a sum that overflows to
+NaN (inf − inf) gives D = +inf with the dof unchanged, so the node rejects.
 """
 
 from __future__ import annotations
@@ -57,22 +62,26 @@ def node_wls(values: Array, variances: Array, valid: Array) -> NodeFit:
 
     With w_i = 1/σ_i² over the valid non-exact values: x̂ = Σ w_i z_i / Σ w_i and
     D = Σ w_i (z_i − x̂)², dof = m_valid − 1. If any valid value is exact (σ² = 0),
-    x̂ is the exact value (their mean) and var(x̂) = 0.
+    x̂ is the exact value (their mean) and var(x̂) = 0. D = +inf where a valid value is
+    NaN, a valid variance is negative or NaN, or D overflows to NaN (dof unchanged).
     """
     z = jnp.where(valid, values, 0.0)
     exact = valid & (variances == 0)
     noisy = valid & ~exact
-    w = jnp.where(noisy, 1.0 / jnp.where(noisy, variances, 1.0), 0.0)
+    # A negative (or NaN) variance weighs NaN, so that D comes out NaN, then +inf.
+    inverse = jnp.where(variances > 0, 1.0 / jnp.where(noisy, variances, 1.0), jnp.nan)
+    w = jnp.where(noisy, inverse, 0.0)
     w_sum = jnp.sum(w)
     n_exact = jnp.sum(exact)
     x_wls = jnp.sum(w * z) / jnp.where(w_sum > 0, w_sum, 1.0)
     x_exact = jnp.sum(jnp.where(exact, z, 0.0)) / jnp.maximum(n_exact, 1).astype(z.dtype)
     has_exact = n_exact > 0
     x_hat = jnp.where(has_exact, x_exact, x_wls)
-    d = jnp.sum(w * (z - x_hat) ** 2)
+    # Masked slots add an exact 0: w · (0 − x̂)² would be 0 · inf = NaN once x̂² overflows.
+    d = jnp.sum(jnp.where(noisy, w * (z - x_hat) ** 2, 0.0))
     spread = jnp.max(jnp.where(exact, z, -jnp.inf)) - jnp.min(jnp.where(exact, z, jnp.inf))
-    conflict = (n_exact >= 2) & (spread > _exact_tol(z, exact))
-    d = jnp.where(conflict, jnp.inf, d)
+    conflict = (n_exact >= 2) & ~(spread <= _exact_tol(z, exact))  # a NaN spread conflicts
+    d = jnp.where(conflict | jnp.isnan(d), jnp.inf, d)
     # No value at all: the estimate is unknown (var = inf); its value 0 is a placeholder.
     var_hat = jnp.where(
         has_exact, 0.0, jnp.where(w_sum > 0, 1.0 / jnp.where(w_sum > 0, w_sum, 1.0), jnp.inf)
