@@ -9,6 +9,7 @@ and compiles the message schedule of DESIGN.md's semantics. Nothing here is trac
 
 from __future__ import annotations
 
+import difflib
 import warnings
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -21,11 +22,37 @@ import numpy as np
 from ._components import AbstractComponent, Relation, explain_trace_error
 from ._lint import shared_readings
 
-__all__ = ["CompiledModel", "Group", "Model", "RelationSpec", "Sensor", "SharedReadingWarning"]
+__all__ = [
+    "CompiledModel",
+    "Group",
+    "Model",
+    "NodeNameWarning",
+    "RedundancyWarning",
+    "RelationSpec",
+    "Sensor",
+    "SharedReadingWarning",
+]
 
 
 class SharedReadingWarning(UserWarning):
     """A node's values share a reading: the one-pass test there over-alarms."""
+
+
+class NodeNameWarning(UserWarning):
+    """A port name that looks like a typo: a node some component reads, that nothing
+    else writes and no sensor measures, named like another node (`Model.build`, when
+    `nodes=` is not given)."""
+
+
+_NO_SENSORS = (
+    "the model has no sensors: nothing can ever be detected (no relation ever has a value "
+    "to propagate, in either mode). Add sensors."
+)
+
+
+class RedundancyWarning(UserWarning):
+    """Nothing can ever be detected: the model has no sensors, or (one-pass mode) no
+    node can ever hold two values (`diagnose` / `detect`)."""
 
 
 class Sensor(NamedTuple):
@@ -81,6 +108,10 @@ class CompiledModel(eqx.Module):
     # Why one-pass propagation cannot order the relations (None: it can). Such a model
     # builds and runs in mode="global"; the one-pass mode refuses it with this message.
     loop: str | None = eqx.field(static=True, default=None)
+    # Why nothing can ever be detected (no sensors, in any mode; otherwise
+    # no node can hold two values under one-pass propagation; None: some node can).
+    # `diagnose` and `detect` warn with it (RedundancyWarning).
+    undetectable: str | None = eqx.field(static=True, default=None)
 
     @property
     def object_names(self) -> tuple[str, ...]:
@@ -186,7 +217,22 @@ class CompiledModel(eqx.Module):
         return eqx.tree_at(lambda m: m.sensor_sigma, self, jnp.asarray(sig))
 
 
+def _group(g) -> Group:
+    name, members = g[0], g[1]
+    if isinstance(members, str):
+        raise TypeError(
+            f"Group {name!r}: members must be a tuple of names; got the string {members!r} "
+            f"(a string would be read letter by letter): write ({members!r},)."
+        )
+    return Group(name, tuple(members))
+
+
 def _check_sigma(name: str, sigma) -> None:
+    if isinstance(sigma, str | bytes) or np.asarray(sigma).dtype.kind not in "iuf":
+        raise TypeError(
+            f"Sensor {name!r}: sigma must be a number (a standard deviation >= 0, 0 for an "
+            f"exact reading); got {sigma!r}."
+        )
     s = np.asarray(sigma, dtype=float)
     if s.shape != () or not np.isfinite(s) or s < 0:
         raise ValueError(
@@ -232,7 +278,7 @@ class Model:
     ):
         self.components = tuple(components)
         self.sensors = tuple(Sensor(*s) for s in sensors)
-        self.groups = tuple(Group(g[0], tuple(g[1])) for g in groups)
+        self.groups = tuple(_group(g) for g in groups)
         self.nodes = None if nodes is None else tuple(nodes)
 
     def build(self) -> CompiledModel:
@@ -385,11 +431,74 @@ class Model:
             slots=slots,
             param_fields=param_fields,
             loop=loop,
+            undetectable=_undetectable(specs, node_names, sensors_at, into, loop),
         )
+        if self.nodes is None:
+            for message in _unsourced_nodes(comps, node_names, sensors_at):
+                warnings.warn(message, NodeNameWarning, stacklevel=2)
         for shared in shared_readings(compiled):
             if shared.certain:
                 warnings.warn(shared.message(), SharedReadingWarning, stacklevel=2)
         return compiled
+
+
+def _unsourced_nodes(comps, node_names, sensors_at) -> list[str]:
+    """Port names that look like typos: an input port of one component that no other
+    component touches and no sensor measures (so the relations reading it never run),
+    named like another node of the model."""
+    users: dict[str, list[int]] = {}
+    for ci, c in enumerate(comps):
+        for p in c.inputs + c.outputs:
+            users.setdefault(p, []).append(ci)
+    out = []
+    for v, node in enumerate(node_names):
+        (ci, *others) = users[node]
+        if sensors_at[v] or others or node not in comps[ci].inputs:
+            continue
+        like = difflib.get_close_matches(node, [n for n in node_names if n != node], 1, 0.7)
+        if not like:
+            continue
+        comp = comps[ci].name
+        out.append(
+            f"node {node!r} is read by component {comp!r}, but no sensor measures it and no "
+            f"other component writes it, so {comp!r}'s relations that read it never run: "
+            f"a typo for {like[0]!r}? Fix the port name; or, if {node!r} is meant, declare "
+            "the model's nodes (Model(..., nodes=[...]), which also turns typos into "
+            "errors), or silence this with warnings.filterwarnings('ignore', "
+            "category=scs_jax.model._model.NodeNameWarning)."
+        )
+    return out
+
+
+def _undetectable(specs, node_names, sensors_at, into, loop) -> str | None:
+    """Why no node can ever hold two values under one-pass propagation with every
+    reading present (None if some node can): a relation has a value when each node it
+    reads has a sensor or a relation of another component with a value."""
+    if not any(sensors_at):
+        return _NO_SENSORS
+    if loop:
+        return None  # the one-pass mode refuses the model; the global mode checks its own
+    live: dict[int, bool] = {}
+    for spec in specs:  # schedule order: a relation's sources come first
+        live[spec.id] = all(
+            src.sensors or any(live.get(j, False) for j in src.relations) for src in spec.sources
+        )
+    counts = [len(sensors_at[v]) + sum(live[k] for k in into[v]) for v in range(len(node_names))]
+    if any(c >= 2 for c in counts):
+        return None
+    example = ""
+    by_id = {spec.id: spec for spec in specs}
+    for v in range(len(node_names)):
+        got = [by_id[k].label for k in into[v] if live[k]]
+        if got and not sensors_at[v]:
+            example = f"; e.g. node {node_names[v]!r} gets only {got[0]!r}"
+            break
+    return (
+        "no node can hold two values under one-pass propagation (each gets at most one "
+        f"sensor reading or relation message{example}), so nothing can ever be detected "
+        "in mode='one_pass': add a sensor at a node that a relation already reaches "
+        "(model.summary() lists each node's values)."
+    )
 
 
 def _arrayify(x):
