@@ -107,6 +107,8 @@ def main(argv=None) -> int:
         parser.error(f"--mode applies to {', '.join(MODE_STUDIES)}; not to {args.study}")
     if getattr(args, "trials", None) is not None and args.trials < 1:
         parser.error(f"--trials must be >= 1; got {args.trials}")
+    if args.command == "demo" and not 0 < args.pfa < 1:  # NaN fails too
+        parser.error(f"--pfa must lie in (0, 1); got {args.pfa}")
 
     from .jaxconfig import configure
 

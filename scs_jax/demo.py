@@ -10,6 +10,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import numpy as np
+
 from .apps.spacecraft import faults as F
 from .apps.spacecraft.model import spacecraft_model
 from .apps.spacecraft.params import MIMU_ACCEL_SD, SpacecraftParams
@@ -34,7 +36,15 @@ def _pct(ci) -> str:
 
 
 def demo(trials: int = 2000, pfa: float = 0.003, seed: int = 0, out: str | Path = "results"):
-    """Run every fault class with `trials` trials (nominal: 2×) and print the table."""
+    """Run every fault class with `trials` trials (nominal: 2×) and print the table.
+
+    Raises ValueError before any work if `trials` is not an integer >= 1 or `pfa` not
+    in (0, 1).
+    """
+    if isinstance(trials, bool) or not isinstance(trials, int | np.integer) or trials < 1:
+        raise ValueError(f"demo: trials must be an integer >= 1; got {trials!r}.")
+    if isinstance(pfa, bool) or not isinstance(pfa, int | float | np.number) or not 0 < pfa < 1:
+        raise ValueError(f"demo: pfa must lie in (0, 1); got {pfa!r}.")
     t0 = time.perf_counter()
     params = SpacecraftParams()
     model = spacecraft_model(params)

@@ -9,6 +9,7 @@ assembles the named result. How a suspension is checked is the mode's business
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -20,12 +21,27 @@ from jax import Array
 
 from .consistency import AbstractConsistencyTest, ChiSquare
 from .model import CompiledModel
+from .model._model import RedundancyWarning
 from .modes import AbstractMode, GlobalParity, NodeStats, OnePass, threshold_table
 from .modes.one_pass import Values, _detect, _isolate, check, propagate  # noqa: F401
 from .sharding import shard_trials
 from .suspensions import candidate_masks
 
-__all__ = ["Diagnosis", "NodeStats", "Values", "check", "detect", "diagnose", "propagate"]
+__all__ = [
+    "Diagnosis",
+    "NodeStats",
+    "PrecisionWarning",
+    "Values",
+    "check",
+    "detect",
+    "diagnose",
+    "propagate",
+]
+
+
+class PrecisionWarning(UserWarning):
+    """float64 readings given while JAX's 64-bit mode is off: the diagnosis runs in
+    float32."""
 
 
 class Diagnosis(eqx.Module):
@@ -96,12 +112,22 @@ _thresholds = eqx.filter_jit(threshold_table)  # shared by every kernel and batc
 
 def _validate_params(model: CompiledModel, params, batch: int) -> dict:
     params = {} if params is None else params
+    if not isinstance(params, Mapping):
+        raise TypeError(
+            "params must be a mapping {component: {field: [batch, ...]}}; got "
+            f"{type(params).__name__}."
+        )
     out = {}
     for name, fields in params.items():
         if name not in model.component_names:
             raise ValueError(
                 f"params names unknown component {name!r}; components are "
                 f"{list(model.component_names)}."
+            )
+        if not isinstance(fields, Mapping):
+            raise TypeError(
+                f"params[{name!r}] must be a mapping {{field: [batch, ...]}}; got "
+                f"{type(fields).__name__}."
             )
         i = model.component_names.index(name)
         out[name] = {}
@@ -111,21 +137,62 @@ def _validate_params(model: CompiledModel, params, batch: int) -> dict:
                     f"params[{name!r}] names {f!r}, which is not an array field of that "
                     f"component; per-trial fields are {list(model.param_fields[i])}."
                 )
-            v = jnp.asarray(v)
+            where = f"params[{name!r}][{f!r}]"
+            v = _numbers(v, where)
             ref = np.shape(getattr(model.components[i], f))
             if v.shape != (batch, *ref):
                 raise ValueError(
-                    f"params[{name!r}][{f!r}] must have shape {(batch, *ref)} "
+                    f"{where} must have shape {(batch, *ref)} "
                     f"(batch, then the field's shape); got {v.shape}."
                 )
+            if not isinstance(v, jax.core.Tracer):
+                finite = np.isfinite(np.asarray(v)).reshape(batch, -1).all(axis=1)
+                if not finite.all():
+                    t = int(np.flatnonzero(~finite)[0])
+                    raise ValueError(
+                        f"{where} is not finite in trial {t} ({np.asarray(v)[t]!r}; "
+                        f"{int((~finite).sum())} trial(s) in all): a component's field must "
+                        "be a finite number in every trial; fix those trials or diagnose "
+                        "them apart."
+                    )
             out[name][f] = v
     return out
 
 
-def _check_inputs(model, readings, pfa, test, mode: AbstractMode):
-    if not isinstance(model, CompiledModel):
-        raise ValueError(f"model must be a built model (Model(...).build()); got {type(model)}.")
-    readings = jnp.asarray(readings)
+def _numbers(v, where: str) -> Array:
+    """`v` as a JAX array of real numbers; TypeError naming `where` otherwise."""
+    if not isinstance(v, jax.Array | np.ndarray):
+        try:
+            v = np.asarray(v)
+        except (TypeError, ValueError) as e:  # ragged lists and the like
+            raise TypeError(f"{where} must be an array of real numbers; {e}") from None
+    kind = np.dtype(v.dtype).kind
+    if jnp.issubdtype(v.dtype, jnp.floating) and jnp.finfo(v.dtype).bits < 32:
+        raise ValueError(
+            f"{where} are {np.dtype(v.dtype).name}: too coarse for the statistics (1/σ² "
+            "overflows); give float32 or float64."
+        )
+    if kind not in "biuf":
+        raise TypeError(
+            f"{where} must be real numbers (float32 or float64; NaN = missing where that "
+            f"is allowed); got dtype {np.dtype(v.dtype).name}."
+        )
+    return jnp.asarray(v)
+
+
+def _as_readings(model: CompiledModel, readings) -> Array:
+    """The readings as a floating JAX array [batch, n_sensors], checked before any work:
+    real numbers, float32 or float64 (or integers), no ±inf (NaN = missing)."""
+    if getattr(readings, "dtype", None) == np.float64 and not jax.config.jax_enable_x64:
+        warnings.warn(
+            "readings are float64 but JAX's 64-bit mode is off, so the diagnosis computes "
+            "in float32. Enable it with jax.config.update('jax_enable_x64', True) (or "
+            "JAX_ENABLE_X64=1) before any JAX computation, or give float32 readings.",
+            PrecisionWarning,
+            stacklevel=3,
+        )
+    host = readings if isinstance(readings, np.ndarray) else None  # no round trip
+    readings = _numbers(readings, "readings")
     if not jnp.issubdtype(readings.dtype, jnp.floating):
         readings = readings.astype(float)
     if readings.ndim != 2 or readings.shape[1] != model.n_sensors:
@@ -135,6 +202,25 @@ def _check_inputs(model, readings, pfa, test, mode: AbstractMode):
         )
     if readings.shape[0] == 0:
         raise ValueError("readings hold no trial: give at least one row.")
+    if not isinstance(readings, jax.core.Tracer):
+        host = np.asarray(readings) if host is None else host
+        inf = np.isinf(host)
+        if inf.any():
+            t, j = (int(x[0]) for x in np.nonzero(inf))
+            more = f" ({int(inf.sum())} infinite readings in all)" if inf.sum() > 1 else ""
+            raise ValueError(
+                f"readings[{t}, {j}] (sensor {model.sensor_names[j]!r}, trial {t}) is "
+                f"{'+' if host[t, j] > 0 else '-'}inf{more}: an infinite reading is not a "
+                "measurement (a saturated sensor?). Use NaN for a missing reading (it "
+                "drops out of that trial), or the sensor's range limit if it saturated."
+            )
+    return readings
+
+
+def _check_inputs(model, readings, pfa, test, mode: AbstractMode):
+    if not isinstance(model, CompiledModel):
+        raise ValueError(f"model must be a built model (Model(...).build()); got {type(model)}.")
+    readings = _as_readings(model, readings)
     names = mode.test_names(model)
     if test is None:
         test = ChiSquare(_pfa_vector(model, 0.01 if pfa is None else pfa, names))
@@ -143,11 +229,58 @@ def _check_inputs(model, readings, pfa, test, mode: AbstractMode):
     if not isinstance(test, AbstractConsistencyTest):
         raise ValueError(f"test must be a consistency test object; got {test!r}.")
     mode.validate(model, test)
+    _check_test_shape(test, names, mode)
+    if model.undetectable and (model.n_sensors == 0 or isinstance(mode, OnePass)):
+        warnings.warn(model.undetectable, RedundancyWarning, stacklevel=3)
     return readings, test
 
 
+def _check_test_shape(test, names, mode) -> None:
+    """A test's threshold is a scalar or one per test of the mode."""
+    dof = jax.ShapeDtypeStruct((), jnp.int32)
+    shape = jax.eval_shape(test.threshold, dof).shape
+    if shape not in ((), (len(names),)):
+        what = (
+            "the model's nodes, in model.node_names order"
+            if isinstance(mode, OnePass)
+            else (f"{list(names)}")
+        )
+        raise ValueError(
+            f"test={type(test).__name__}(...) gives thresholds of shape {shape}, but this "
+            f"mode runs {len(names)} tests ({what}): give its parameter as a scalar or "
+            f"{len(names)} values, in that order."
+        )
+
+
 def _table(model, test, mode, dtype):
-    return _thresholds(model, test, dtype, mode.max_dof(model), len(mode.test_names(model)))
+    table = _thresholds(model, test, dtype, mode.max_dof(model), len(mode.test_names(model)))
+    if isinstance(test, ChiSquare) and not isinstance(table, jax.core.Tracer):
+        _check_thresholds(np.asarray(table), test, mode.test_names(model), jnp.dtype(dtype))
+    return table
+
+
+def _check_thresholds(table: np.ndarray, test: ChiSquare, names, dtype) -> None:
+    """Every chi-square threshold finite and > 0 at the readings' dtype: a P(FA) that
+    rounds to 0 (below the dtype's tiny) never rejects, one that rounds to 1 always does."""
+    bad = ~np.isfinite(table) | (table <= 0)
+    if not bad.any():
+        return
+    d, i = (int(x[0]) for x in np.nonzero(bad))
+    pfa = float(np.broadcast_to(np.asarray(test.pfa, dtype=float), (len(names),))[i])
+    info = np.finfo(dtype)
+    where = f"pfa={pfa!r} (test {names[i]!r}, dof {d + 1})"
+    wider = " or float64 readings (with jax_enable_x64 on)" if info.bits < 64 else ""
+    if np.isinf(table[d, i]) or np.isnan(table[d, i]):
+        raise ValueError(
+            f"{where} gives an infinite chi-square threshold in {dtype.name}: no statistic "
+            f"could exceed it. {dtype.name} cannot resolve a P(FA) below about "
+            f"{info.tiny:.1e} (finfo.tiny); give a larger pfa{wider}."
+        )
+    raise ValueError(
+        f"{where} gives a zero chi-square threshold in {dtype.name}: every test would "
+        f"reject. 1 - pfa must be at least {dtype.name}'s resolution below 1, "
+        f"{info.epsneg:.1e} (finfo.epsneg); give a smaller pfa{wider}."
+    )
 
 
 def detect(
@@ -222,6 +355,8 @@ def diagnose(
         isinstance(chunk, bool) or not isinstance(chunk, int | np.integer) or chunk < 1
     ):
         raise ValueError(f"chunk must be a positive number of trials; got {chunk!r}.")
+    if devices is not None:
+        devices = _check_devices(devices)
     names, masks = candidate_masks(model, candidates)
     p = _validate_params(model, params, readings.shape[0])
     table = _table(model, test, mode, readings.dtype)
@@ -256,6 +391,24 @@ def diagnose(
         mode.row_names(model),
         mode.name,
     )
+
+
+def _check_devices(devices) -> list:
+    if isinstance(devices, jax.Device) or not isinstance(devices, Sequence | np.ndarray):
+        raise TypeError(
+            f"devices must be a sequence of jax.Device objects (e.g. jax.devices()); got "
+            f"{devices!r}."
+        )
+    devices = list(devices)
+    if not devices:
+        raise ValueError(
+            "devices is empty: give at least one jax.Device (e.g. jax.devices()), or "
+            "devices=None for JAX's default placement."
+        )
+    for d in devices:
+        if not isinstance(d, jax.Device):
+            raise TypeError(f"devices must be jax.Device objects (e.g. jax.devices()); got {d!r}.")
+    return devices
 
 
 def isolate_rows(
