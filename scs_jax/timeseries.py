@@ -41,7 +41,14 @@ from jax import Array
 
 from . import flat
 from .consistency import AbstractConsistencyTest
-from .engine import _check_inputs, _table, _validate_params, isolate_rows, resolve_mode
+from .engine import (
+    _check_inputs,
+    _numbers,
+    _table,
+    _validate_params,
+    isolate_rows,
+    resolve_mode,
+)
 from .model import CompiledModel
 from .modes import AbstractMode, NodeStats, OnePass
 from .modes.one_pass import _cached, _kernel_args, _trial_index, block_size
@@ -121,13 +128,21 @@ class SeriesDiagnosis(eqx.Module):
 
 
 def _series_readings(model, readings) -> np.ndarray:
-    z = np.asarray(readings)
+    z = np.asarray(_numbers(readings, "readings"))
     if not np.issubdtype(z.dtype, np.floating):
         z = z.astype(float)
     if z.ndim != 3 or z.shape[2] != model.n_sensors or 0 in z.shape[:2]:
         raise ValueError(
             f"readings must have shape [trajectories, steps, n_sensors={model.n_sensors}] "
             f"with at least one trajectory and one step; got {z.shape}."
+        )
+    inf = np.isinf(z)
+    if inf.any():
+        b, t, j = (int(x[0]) for x in np.nonzero(inf))
+        raise ValueError(
+            f"readings[{b}, {t}, {j}] (sensor {model.sensor_names[j]!r}, trajectory {b}, "
+            f"step {t}) is infinite ({int(inf.sum())} in all): use NaN for a missing "
+            "reading, or the sensor's range limit if it saturated."
         )
     return z
 

@@ -149,6 +149,12 @@ def test_series_bad_input():
         diagnose_series(model, z, carry=bad)
     with pytest.raises(ValueError, match=r"inputs must have shape \[trajectories, steps"):
         diagnose_series(model, z, inputs=np.zeros((3, 1, 4)))
+    inf = z.copy()
+    inf[1, 1, 0] = np.inf
+    with pytest.raises(
+        ValueError, match=r"readings\[1, 1, 0\] \(sensor 'sx', trajectory 1, step 1\)"
+    ):
+        diagnose_series(model, inf)
     with pytest.raises(ValueError, match="keep must be"):
         diagnose_series(model, z, keep="some")
     with pytest.raises(ValueError, match="given both as a fixed param and by the carry"):
