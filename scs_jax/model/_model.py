@@ -442,6 +442,9 @@ class Model:
         return compiled
 
 
+_TYPO_LOOKUPS = 8
+
+
 def _unsourced_nodes(comps, node_names, sensors_at) -> list[str]:
     """Port names that look like typos: an input port of one component that no other
     component touches and no sensor measures (so the relations reading it never run),
@@ -450,11 +453,14 @@ def _unsourced_nodes(comps, node_names, sensors_at) -> list[str]:
     for ci, c in enumerate(comps):
         for p in c.inputs + c.outputs:
             users.setdefault(p, []).append(ci)
+    suspects = [
+        (node, users[node][0])
+        for v, node in enumerate(node_names)
+        if not sensors_at[v] and len(users[node]) == 1 and node in comps[users[node][0]].inputs
+    ]
     out = []
-    for v, node in enumerate(node_names):
-        (ci, *others) = users[node]
-        if sensors_at[v] or others or node not in comps[ci].inputs:
-            continue
+    # A look-up is O(n_nodes) (0.25 s among 10,000 like names): the first few only.
+    for node, ci in suspects[:_TYPO_LOOKUPS]:
         like = difflib.get_close_matches(node, [n for n in node_names if n != node], 1, 0.7)
         if not like:
             continue
