@@ -107,6 +107,7 @@ __all__ = [
     "flatten",
 ]
 
+_SUB_BLOCK = 256  # trials per sub-model isolation block, and the least padded batch
 _NONE, _WHOLE = -1, -2  # a path's image at a level: no object of it / the whole level
 _SEP = "/"
 
@@ -181,6 +182,9 @@ class CompiledHierarchy(eqx.Module):
     own_path: tuple[int, ...] = eqx.field(static=True)  # path index of each subsystem
     owner: tuple[int, ...] = eqx.field(static=True)  # per path: -1 top, j sub-model j's
     rivals: tuple[tuple[int, ...], ...] = eqx.field(static=True)  # top entries, see descend
+    # Sub-models one diagnose call takes (equal but for component fields, which then go
+    # in as per-trial params): per group its members and the (component, field) that differ.
+    alike: tuple[tuple[tuple[int, ...], tuple[tuple[int, str], ...]], ...] = eqx.field(static=True)
 
     @property
     def top(self) -> CompiledModel:
@@ -291,7 +295,46 @@ class Hierarchy:
             own_path=own,
             owner=owner,
             rivals=rivals,
+            alike=_alike(subs, entries[1:]),
         )
+
+
+def _differing(a: CompiledModel, b: CompiledModel) -> set[tuple[int, str]] | None:
+    """The (component, field) params in which b differs from a, or None when b differs
+    otherwise (structure, names, σ, or a field that is not a per-trial parameter)."""
+    if jax.tree.structure(a) != jax.tree.structure(b):
+        return None
+    fields = [
+        (i, f)
+        for i, names in enumerate(a.param_fields)
+        for f in names
+        if not np.array_equal(getattr(a.components[i], f), getattr(b.components[i], f))
+    ]
+    swapped = a
+    if fields:
+        swapped = eqx.tree_at(
+            lambda m: [getattr(m.components[i], f) for i, f in fields],
+            a,
+            [getattr(b.components[i], f) for i, f in fields],
+        )
+    pairs = zip(jax.tree.leaves(swapped), jax.tree.leaves(b), strict=True)
+    if all(np.shape(x) == np.shape(y) and np.array_equal(x, y) for x, y in pairs):
+        return set(fields)
+    return None
+
+
+def _alike(subs, entries):
+    groups: list[tuple[list[int], set]] = []
+    for j, m in enumerate(subs):
+        for members, fields in groups:
+            diff = _differing(subs[members[0]], m)
+            if diff is not None and entries[j] == entries[members[0]]:
+                members.append(j)
+                fields |= diff
+                break
+        else:
+            groups.append(([j], set()))
+    return tuple((tuple(m), tuple(sorted(f))) for m, f in groups)
 
 
 def _suspends_component(top: CompiledModel, entry: tuple[str, ...], other_than: str) -> bool:
@@ -544,41 +587,49 @@ def diagnose_hierarchy(
                 f"components as 'subsystem{_SEP}component'."
             )
 
-    def run(level: int, rows: np.ndarray | None) -> Diagnosis:
-        x, p = readings[:, list(h.columns[level])], params[level]
-        if rows is not None:  # gathered and padded to a power of two
-            size = 1 << (rows.size - 1).bit_length()
-            pad = np.concatenate([rows, np.full(size - rows.size, rows[-1])])
-            x, p = x[pad], jax.tree.map(lambda a: np.asarray(a)[pad], p)
-        entries = h.entries[level]
-        d = diagnose(h.levels[level], x, pfa=pfas[level], candidates=entries, params=p, **kwargs)
-        if rows is None or d.suspects.shape[0] == rows.size:
-            return d
-        return jax.tree.map(lambda a: a[: rows.size], d)
-
-    top = run(0, None)
+    top = diagnose(
+        h.top,
+        readings[:, list(h.columns[0])],
+        pfa=pfas[0],
+        candidates=h.entries[0],
+        params=params[0],
+        **kwargs,
+    )
     detected = np.asarray(top.detected)
     owner = np.asarray(h.owner)
     top_suspects = np.asarray(top.suspects)
+    descended = np.stack(
+        [top_suspects[:, h.entries[0].index((name,))] for name in h.subsystem_names], axis=1
+    )
+    if descend == "isolated":
+        for j, rivals in enumerate(h.rivals):
+            if rivals:
+                descended[:, j] &= ~top_suspects[:, list(rivals)].any(axis=1)
+    subs: dict[str, Diagnosis | None] = dict.fromkeys(h.subsystem_names)
+    for members, fields in h.alike:
+        buckets: list[tuple[Any, list[int]]] = []  # members with equal pfa share a call
+        for j in members:
+            if descended[:, j].any():
+                same = next((b for b in buckets if b[0] == pfas[j + 1]), None)
+                if same is None:
+                    buckets.append((pfas[j + 1], [j]))
+                else:
+                    same[1].append(j)
+        for pfa_j, js in buckets:
+            rows = [np.flatnonzero(descended[:, j]) for j in js]
+            found = _diagnose_alike(h, js, rows, fields, readings, params, pfa_j, kwargs)
+            subs.update((h.subsystem_names[j], d) for j, d in zip(js, found, strict=True))
+
     image = [np.asarray(im) for im in h.image]
     # A sub-model's own paths need it to have run and detected (else the subsystem stays).
     ok = detected[:, None] & _level_ok(top, image[0]) & (owner < 0)
     evaluated = detected * len(h.entries[0])
-    batch = readings.shape[0]
-    descended = np.zeros((batch, len(h.subsystem_names)), dtype=bool)
-    confirmed = descended.copy()  # the sub-model ran and detected
-    subs: dict[str, Diagnosis | None] = {}
+    confirmed = np.zeros_like(descended)  # the sub-model ran and detected
     for j, name in enumerate(h.subsystem_names):
-        where = top_suspects[:, h.entries[0].index((name,))]
-        if descend == "isolated" and h.rivals[j]:
-            where = where & ~top_suspects[:, list(h.rivals[j])].any(axis=1)
-        rows = np.flatnonzero(where)
-        descended[:, j] = where
-        if not rows.size:
-            subs[name] = None
+        d = subs[name]
+        if d is None:
             continue
-        d = run(j + 1, rows)
-        subs[name] = d
+        rows = np.flatnonzero(descended[:, j])
         sub_detected = np.asarray(d.detected)
         confirmed[rows, j] = sub_detected
         mine = (owner == j)[None, :]
@@ -601,6 +652,49 @@ def diagnose_hierarchy(
         path_names=h.path_names,
         subsystem_names=h.subsystem_names,
     )
+
+
+def _diagnose_alike(h, js, rows, fields, readings, params, pfa, kwargs) -> list[Diagnosis]:
+    """Sub-models `js` (alike) on their descended `rows`, as one diagnose call of the
+    first one: rows stacked, each row carrying its own sub-model's differing fields
+    (and the user's params) as per-trial params; padded to a power of two of at least
+    `_SUB_BLOCK` rows (few batch shapes, so few compilations), isolated in blocks of
+    `_SUB_BLOCK` (the engine's default block, 4096 trials for a small model, would make
+    a few gathered rows costly). Split back per sub-model."""
+    model = h.levels[js[0] + 1]
+    x = np.concatenate(
+        [readings[r][:, list(h.columns[j + 1])] for j, r in zip(js, rows, strict=True)]
+    )
+    wanted = set(fields) | {
+        (model.component_names.index(c), f)
+        for j in js
+        for c, fs in params[j + 1].items()
+        for f in fs
+    }
+    p: dict[str, dict[str, np.ndarray]] = {}
+    for i, f in sorted(wanted):
+        comp = model.component_names[i]
+        parts = []
+        for j, r in zip(js, rows, strict=True):
+            given = params[j + 1].get(comp, {})
+            if f in given:
+                parts.append(np.asarray(given[f])[r])
+            else:
+                value = np.asarray(getattr(h.levels[j + 1].components[i], f))
+                parts.append(np.broadcast_to(value, (r.size, *value.shape)))
+        p.setdefault(comp, {})[f] = np.concatenate(parts)
+    n = x.shape[0]
+    size = max(_SUB_BLOCK, 1 << (n - 1).bit_length())
+    pad = np.concatenate([np.arange(n), np.full(size - n, n - 1)])
+    x, p = x[pad], jax.tree.map(lambda a: a[pad], p)
+    kw = {"chunk": _SUB_BLOCK} | kwargs
+    d = diagnose(model, x, pfa=pfa, candidates=h.entries[js[0] + 1], params=p, **kw)
+    d = jax.tree.map(np.asarray, d)
+    bounds = np.cumsum([0] + [r.size for r in rows])
+    return [
+        jax.tree.map(lambda a, lo=lo, hi=hi: a[lo:hi], d)
+        for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)
+    ]
 
 
 class _Renamed(AbstractComponent):

@@ -277,3 +277,50 @@ def test_hierarchy_bad_input():
         diagnose_hierarchy(h, x, candidates="pairs")
     with pytest.raises(ValueError, match="params names unknown component 'rotor' of subsystem"):
         diagnose_hierarchy(h, x, params={"pump/rotor": {"k": np.ones(1)}})
+
+
+def test_hierarchy_alike_subsystems_share_one_call_and_a_sensor():
+    # Two pumps in series, power → pump_a → mid → pump_b → flow → pipe → out: their
+    # insides differ only in gains, so one diagnose call takes both (per-trial gains),
+    # and the mid sensor is the output port of one and the input port of the other.
+    def inside(km, ki):
+        return Model(
+            [Gain("motor", "in", "speed", km), Gain("impeller", "speed", "out", ki)],
+            [Sensor("p_in", "in", SIGMA), Sensor("speed_sensor", "speed", SIGMA)]
+            + [Sensor("q_out", "out", SIGMA)],
+        )
+
+    pump_a, pump_b = Gain("pump_a", "power", "mid", 6.0), Gain("pump_b", "mid", "flow", 0.5)
+    pipe = Gain("pipe", "flow", "out", KP)
+    sensors = [Sensor(f"{n}_sensor", n, SIGMA) for n in ("power", "mid", "flow", "out")]
+    ports = {"in": "power", "out": "mid"}, {"in": "mid", "out": "flow"}
+    subs = [
+        Subsystem(
+            pump_a, inside(2.0, 3.0), ports[0], {"p_in": "power_sensor", "q_out": "mid_sensor"}
+        ),
+        Subsystem(
+            pump_b, inside(0.25, 2.0), ports[1], {"p_in": "mid_sensor", "q_out": "flow_sensor"}
+        ),
+    ]
+    hh = Hierarchy([pump_a, pump_b, pipe], sensors, subsystems=subs).build()
+    assert hh.alike == (((0, 1), ((0, "k"), (1, "k"))),)
+    f = flatten(hh)
+    rng = np.random.default_rng(3)
+    p = rng.uniform(0.5, 2.0, 2 * N)
+    ki_a = np.where(np.arange(2 * N) < N, 3.0 * 1.3, 3.0)  # impeller a, then impeller b
+    ki_b = np.where(np.arange(2 * N) < N, 2.0, 2.0 * 0.7)
+    speed_a = 2.0 * p
+    mid = ki_a * speed_a
+    speed_b = 0.25 * mid
+    flow = ki_b * speed_b
+    x = np.stack([p, mid, flow, KP * flow, speed_a, speed_b], axis=1)
+    x = x + SIGMA * rng.standard_normal(x.shape)
+    assert hh.sensor_names[4:] == ("pump_a/speed_sensor", "pump_b/speed_sensor")
+    d = diagnose_hierarchy(hh, x, pfa=PFA)
+    fd = scs_jax.diagnose(f, x, pfa=PFA)
+    assert names(d, d.path_names) == names(fd, f.candidate_names)
+    assert d.suspect_names(0) == ["pump_a/impeller"]
+    assert d.suspect_names(N) == ["pump_b/impeller"]
+    # the shared mid sensor: one column, read by both sub-models
+    np.testing.assert_array_equal(hh.level_readings(x, "pump_a")[:, 2], x[:, 1])
+    np.testing.assert_array_equal(hh.level_readings(x, "pump_b")[:, 0], x[:, 1])
