@@ -189,7 +189,7 @@ def _as_readings(model: CompiledModel, readings) -> Array:
             "in float32. Enable it with jax.config.update('jax_enable_x64', True) (or "
             "JAX_ENABLE_X64=1) before any JAX computation, or give float32 readings.",
             PrecisionWarning,
-            stacklevel=3,
+            stacklevel=4,  # the caller of diagnose / detect
         )
     host = readings if isinstance(readings, np.ndarray) else None  # no round trip
     readings = _numbers(readings, "readings")
