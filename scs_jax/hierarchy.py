@@ -1,15 +1,17 @@
 """Hierarchical models: subsystems with constraint models of their own (thesis §2.2.3,
 Appendix B `ModelSwitchLevel`, §5.2).
 
-    pump = Subsystem(
-        Gain("pump", "power", "flow", k=6.0),                      # the top-level aggregate
-        Model([Gain("motor", "in", "speed", 2.0), Gain("impeller", "speed", "out", 3.0)],
-              [Sensor("p_in", "in", 0.01), Sensor("speed", "speed", 0.01),
-               Sensor("q_out", "out", 0.01)]),
-        ports={"in": "power", "out": "flow"},
-        shared={"p_in": "power_sensor", "q_out": "flow_sensor"},
+    pump_gain = Gain("pump", "power", "flow", k=6.0)             # the top-level aggregate
+    inside = Model(
+        [Gain("motor", "in", "speed", 2.0), Gain("impeller", "speed", "out", 3.0)],
+        [Sensor("p_in", "in", 0.01), Sensor("speed", "speed", 0.01), Sensor("q_out", "out", 0.01)],
     )
-    h = Hierarchy([pump_gain, pipe], sensors, subsystems=[pump]).build()
+    pump = Subsystem(pump_gain, inside, ports={"in": "power", "out": "flow"},
+                     shared={"p_in": "power_sensor", "q_out": "flow_sensor"})
+    sensors = [Sensor("power_sensor", "power", 0.01), Sensor("flow_sensor", "flow", 0.01),
+               Sensor("out_sensor", "out", 0.01)]
+    h = Hierarchy([pump_gain, Gain("pipe", "flow", "out", 0.5)], sensors,
+                  subsystems=[pump]).build()
     d = diagnose_hierarchy(h, readings, pfa=0.01)   # readings [B, len(h.sensor_names)]
     d.suspect_names(0)                               # e.g. ["pump/impeller"]
 
@@ -28,13 +30,19 @@ sensor's node and have its σ); every other sub-model sensor has a column of its
 Diagnosis (`diagnose_hierarchy`), per trial, every step batched (no loop over trials):
 
 1. The top model is diagnosed on its columns ("singles" candidates).
-2. Descent. Sub-model s is diagnosed on the trials where it is needed, gathered into one
-   batch (padded to a power of two so that few batch shapes compile): by default
+2. Descent. Sub-model s is diagnosed on the trials where it is needed: by default
    (`descend="suspect"`) every trial where s's component is a top-level suspect;
    `descend="isolated"` (the thesis's literal rule: "if a fault is isolated to a single
    component that contains a sublevel constraint model") only where no other top-level
    suspect suspends a component (co-suspect sensors allowed). Trials that need no
-   sub-model never reach it, and a sub-model no trial needs is not run.
+   sub-model never reach it, and a sub-model no trial needs is not run. Those rows are
+   gathered into one batch, padded (by repetition) to a power of two of at least 256
+   rows so that few batch shapes compile, and, in the one-pass mode, isolated in blocks
+   of 256 trials (the engine's default block for a small model, 4096, would make a few
+   rows costly; a `chunk` argument overrides it). Sub-models that differ only in their components'
+   parameters (the eleven thrusters' valve and chamber, but for the force directions)
+   are diagnosed in one call: their rows stacked, each row carrying its own sub-model's
+   differing fields as per-trial `params` (`CompiledHierarchy.alike`).
 3. Combination over *paths*: the top model's candidate names ("thruster_5", "gps") and
    each sub-model's candidates as "sub/name" ("thruster_5/valve"); a shared sensor is
    one path, named by its parent sensor. A path's *image* at a level is the set of that
@@ -96,6 +104,7 @@ from jax import Array
 
 from .engine import Diagnosis, diagnose
 from .model import AbstractComponent, CompiledModel, Group, Model, Relation, Sensor
+from .modes import OnePass
 from .suspensions import candidate_masks
 
 __all__ = [
@@ -687,7 +696,9 @@ def _diagnose_alike(h, js, rows, fields, readings, params, pfa, kwargs) -> list[
     size = max(_SUB_BLOCK, 1 << (n - 1).bit_length())
     pad = np.concatenate([np.arange(n), np.full(size - n, n - 1)])
     x, p = x[pad], jax.tree.map(lambda a: a[pad], p)
-    kw = {"chunk": _SUB_BLOCK} | kwargs
+    mode = kwargs.get("mode", "one_pass")
+    one_pass = mode in (None, "one_pass") or isinstance(mode, OnePass)
+    kw = ({"chunk": _SUB_BLOCK} if one_pass else {}) | kwargs
     d = diagnose(model, x, pfa=pfa, candidates=h.entries[js[0] + 1], params=p, **kw)
     d = jax.tree.map(np.asarray, d)
     bounds = np.cumsum([0] + [r.size for r in rows])

@@ -321,6 +321,33 @@ def test_hierarchy_alike_subsystems_share_one_call_and_a_sensor():
     assert names(d, d.path_names) == names(fd, f.candidate_names)
     assert d.suspect_names(0) == ["pump_a/impeller"]
     assert d.suspect_names(N) == ["pump_b/impeller"]
+    # params by path: with pump_b's true (faulty) impeller gain its inside is consistent
+    # again, so "pump_b" keeps its top-level verdict
+    k = np.where(np.arange(2 * N) < N, 2.0, 2.0 * 0.7)
+    given = diagnose_hierarchy(hh, x, pfa=PFA, params={"pump_b/impeller": {"k": k}})
+    assert given.suspect_names(0) == ["pump_a/impeller"]
+    assert "pump_b" in given.suspect_names(N) and "pump_b/impeller" not in given.suspect_names(N)
     # the shared mid sensor: one column, read by both sub-models
     np.testing.assert_array_equal(hh.level_readings(x, "pump_a")[:, 2], x[:, 1])
     np.testing.assert_array_equal(hh.level_readings(x, "pump_b")[:, 0], x[:, 1])
+
+
+@pytest.mark.slow  # ~20 s of global-mode compilation on 2 cores
+def test_hierarchy_global_mode_matches_flat_global(h, flat):
+    x = np.concatenate([readings([1.0], ki=KI * 1.3), readings([1.5], km=KM * 1.3)])
+    d = diagnose_hierarchy(h, x, pfa=PFA, mode="global")
+    f = scs_jax.diagnose(flat, x, pfa=PFA, mode="global")
+    assert names(d, d.path_names) == names(f, flat.candidate_names)
+    assert d.suspect_names(0) == ["pump/impeller"]
+    assert d.suspect_names(1) == ["power_sensor", "pump/motor"]
+
+
+def test_hierarchy_pfa_by_node_path(h):
+    # a sub-level node by path: a loose P(FA) at the pump's speed node rejects the
+    # inside's noise-level disagreement there on every descended trial
+    x = readings([1.0, 1.5], ki=KI * 1.3)
+    strict = diagnose_hierarchy(h, x, pfa={"pump/speed": PFA, "flow": PFA, "power": PFA})
+    assert strict.suspect_names(0) == ["pump/impeller"]
+    loose = diagnose_hierarchy(h, x, pfa={"pump/speed": 1 - 1e-9, "flow": PFA, "power": PFA})
+    sub = loose.subs["pump"]
+    assert np.all(np.asarray(sub.nodes.reject)[:, sub.node_names.index("speed")])
