@@ -119,7 +119,7 @@ def test_relation_returning_nan_rejects_its_node(method, test):
     assert d.suspect_names(1) == ["logger", "sx"]  # removing the NaN value restores it
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", ["planned", "unrolled"])  # vmap: the same node_wls
 def test_callable_q_returning_a_negative_variance_rejects_its_node(method):
     model = Model(
         [Function("f", "x", "y", lambda x: 2 * x, q=lambda x: -1.0 + 0 * x)],
