@@ -13,6 +13,7 @@ from .consistency import FixedThreshold as FixedThreshold
 from .consistency import Percent as Percent
 from .engine import Diagnosis as Diagnosis
 from .engine import NodeStats as NodeStats
+from .engine import PrecisionWarning as PrecisionWarning
 from .engine import detect as detect
 from .engine import diagnose as diagnose
 from .isolability import Isolability as Isolability
@@ -27,6 +28,8 @@ from .model import Gain as Gain
 from .model import Group as Group
 from .model import Linear as Linear
 from .model import Model as Model
+from .model import NodeNameWarning as NodeNameWarning
+from .model import RedundancyWarning as RedundancyWarning
 from .model import Relation as Relation
 from .model import Sensor as Sensor
 from .model import SharedReadingWarning as SharedReadingWarning

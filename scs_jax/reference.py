@@ -244,6 +244,8 @@ def check(values: list[list[Value]], test) -> list[tuple]:
             mean = abs(sum(z) / len(z)) if z else 0.0
             stat = 100 * spread / mean if mean > 0 else (np.inf if spread > 0 else 0.0)
             thr = param[v]
+        if dof >= 1 and np.isnan(stat):  # a NaN value or overflow: the node rejects
+            stat = np.inf
         out.append((dof >= 1 and stat > thr, stat, dof, thr, x_hat, var_hat))
     return out
 

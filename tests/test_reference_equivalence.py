@@ -270,6 +270,7 @@ def test_adder_gains_figs_4_to_7(impl):
     np.testing.assert_allclose([v.variance for v in at_m], [1e-4, 4e-4, 2e-4], rtol=1e-9)
 
 
+@pytest.mark.filterwarnings("ignore::scs_jax.model.RedundancyWarning")
 def test_node_without_values_has_infinite_variance():
     model = Model([Gain("g", "u", "m", k=2.0)], [Sensor("sm", "m", 0.1)]).build()
     eng = engine.diagnose(model, np.array([[np.nan]]))
