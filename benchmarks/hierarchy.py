@@ -19,7 +19,8 @@ thrust), and a +0.1 pressure-sensor bias (10 σ; internal, so invisible to the t
 level: it shows what the hierarchy cannot do); plus nominal trials (false alarms). Per
 class and method: detection; correct isolation = the faulty part's path
 ("thruster_5/valve") among the suspects; "part resolved" = correct, and the same
-thruster's other part not a suspect (valve told from chamber); mean suspects over the
+thruster's other part not a suspect (valve told from chamber; for the pressure bias,
+the pressure sensor told from the valve); mean suspects over the
 detected trials; candidates evaluated per trial (hierarchical: the top model's on its
 detected trials plus each descended sub-model's where it detected; flat: its candidate
 count on its detected trials). Rates carry 95 % Clopper-Pearson intervals

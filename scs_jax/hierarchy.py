@@ -607,9 +607,8 @@ def diagnose_hierarchy(
     detected = np.asarray(top.detected)
     owner = np.asarray(h.owner)
     top_suspects = np.asarray(top.suspects)
-    descended = np.stack(
-        [top_suspects[:, h.entries[0].index((name,))] for name in h.subsystem_names], axis=1
-    )
+    own = [h.entries[0].index((name,)) for name in h.subsystem_names]
+    descended = top_suspects[:, own].copy()  # [B, n_subsystems]
     if descend == "isolated":
         for j, rivals in enumerate(h.rivals):
             if rivals:

@@ -351,3 +351,45 @@ def test_hierarchy_pfa_by_node_path(h):
     loose = diagnose_hierarchy(h, x, pfa={"pump/speed": 1 - 1e-9, "flow": PFA, "power": PFA})
     sub = loose.subs["pump"]
     assert np.all(np.asarray(sub.nodes.reject)[:, sub.node_names.index("speed")])
+
+
+def test_hierarchy_spacecraft_thrusters_as_valve_and_chamber():
+    import jax
+
+    from scs_jax.apps.spacecraft import SpacecraftParams, sensor_names
+    from scs_jax.apps.spacecraft.hierarchical import (
+        chamber_failed,
+        concat_inside,
+        faulty_parts,
+        hierarchical_spacecraft,
+        no_inside_fault,
+        pressure_bias,
+        simulate_hierarchical,
+        valve_stuck,
+    )
+
+    params = SpacecraftParams()
+    hs = hierarchical_spacecraft(params)
+    pressures = tuple(f"thruster_{i}/pressure" for i in range(1, 12))
+    assert hs.sensor_names == sensor_names(params) + pressures
+    assert flatten(hs).sensor_names == hs.sensor_names
+    inside = hs.subs["thruster_5"]
+    assert inside.component_names == ("valve", "chamber")
+    assert dict(hs.ports[4]) == {"cmd": "c5", "Fy": "F5y", "Fz": "F5z", "T": "T5"}
+    assert dict(hs.shared[4]) == {"cmd": "cmd_5", "temp": "temp_5"}
+    # thrusters 1-3 act on x, 4-11 on y and z: two sub-model calls, per-trial directions
+    assert [m for m, _ in hs.alike] == [(0, 1, 2), tuple(range(3, 11))]
+    faults = concat_inside(
+        no_inside_fault(2), valve_stuck(2, 5), chamber_failed(2, 5), pressure_bias(2, 5, 0.1)
+    )
+    x = simulate_hierarchical(params, jax.random.split(jax.random.key(0), 8), faults)
+    assert x.shape == (8, len(hs.sensor_names))
+    p5, t5 = x[:, hs.sensor_names.index(pressures[4])], x[:, hs.sensor_names.index("temp_5")]
+    np.testing.assert_allclose(p5, [1, 1, 0, 0, 1, 1, 1.1, 1.1], atol=0.05)
+    np.testing.assert_allclose(t5, [400, 400, 300, 300, 300, 300, 400, 400], atol=25)
+    assert faulty_parts(faults)[::2] == [
+        (),
+        ("thruster_5/valve",),
+        ("thruster_5/chamber",),
+        ("thruster_5/pressure",),
+    ]
