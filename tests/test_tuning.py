@@ -1,7 +1,8 @@
 """Per-node threshold tuning (issue #5): the surrogate's gradients against finite
-differences, masking (dof 0, D = inf, NaN), untested nodes, exact coordinate search, the
-analytic baseline, and on the spacecraft: held-out gain over the best uniform P(FA), the
-system P(FA) bound on held-out trials, the benchmark's outputs and the notebook."""
+differences, masking (dof 0, D = inf, NaN), untested nodes, the optax-style init/update
+pair, exact coordinate search, the analytic baseline, numbers recorded before the module
+became a package (issue 15), and on the spacecraft: held-out gain over the best uniform
+P(FA), the system P(FA) bound on held-out trials, the benchmark's outputs and the notebook."""
 
 import importlib.util
 import json
@@ -16,6 +17,9 @@ import pytest
 import scipy.stats
 
 from scs_jax import tuning as tu
+from scs_jax.consistency import ChiSquare
+from scs_jax.examples.adder_gains import adder_gains
+from scs_jax.montecarlo import Trials
 from scs_jax.stats import optimal_pfa
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -122,9 +126,11 @@ def test_tune_accepts_any_optax_transformation_and_does_not_retrace():
     opt = optax.chain(optax.clip_by_global_norm(1.0), optax.sgd(5.0, momentum=0.9))
     res = tu.tune(stats, W, optimizer=opt, steps=5, tau=0.2)
     assert np.all(np.isfinite(res.theta))
-    size = tu._step_jit._cache_size()
+    from scs_jax.tuning._gradient import _step_jit
+
+    size = _step_jit._cache_size()
     tu.tune(stats, W, optimizer=opt, steps=5, tau=0.2, init=0.02)
-    assert tu._step_jit._cache_size() == size
+    assert _step_jit._cache_size() == size
 
 
 def test_tune_fresh_trials_each_step():
@@ -150,8 +156,10 @@ def _hard_pfa(stats, pfa):
 def test_bound_is_met_on_calibration_trials():
     stats = _synthetic(special=False, n_nominal=2000)
     # Default: every other nominal trial is kept from the optimizer and checked at the end.
+    from scs_jax.tuning._data import _split_nominal
+
     res = tu.tune(stats, W, steps=40, max_system_pfa=0.02, bound_z=1.0)
-    _, cal = tu._split_nominal(stats)
+    _, cal = _split_nominal(stats)
     q = _hard_pfa(cal, res.values)
     assert q + math.sqrt(q * (1 - q) / 1000) <= 0.02
     assert res.history["multiplier"].shape == (40,)
@@ -205,13 +213,15 @@ def test_coordinate_search_is_coordinatewise_optimal():
 
 
 def test_chi2_logsf_closed_form_matches_scipy():
+    from scs_jax.tuning._thresholds import _chi2_logsf_int
+
     x = np.array([0.0, 1e-3, 0.5, 3.0, 30.0, 300.0])
     for k in (1, 2, 3, 4, 7, 60):
-        got = tu._chi2_logsf_int(x, np.full(x.size, k))
+        got = _chi2_logsf_int(x, np.full(x.size, k))
         want = np.array([float(scipy.stats.chi2.logsf(v, k)) for v in x])
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14)
     # Far beyond scipy's underflow: exact for dof 2 (sf = e^(-x/2)), finite for dof 1.
-    far = tu._chi2_logsf_int(np.array([3000.0, 3000.0, np.inf]), np.array([2, 1, 2]))
+    far = _chi2_logsf_int(np.array([3000.0, 3000.0, np.inf]), np.array([2, 1, 2]))
     assert far[0] == pytest.approx(-1500.0, rel=1e-15)
     assert -1500.0 - 5 < far[1] < -1500.0 and far[2] == -np.inf
 
@@ -250,6 +260,174 @@ def test_errors():
         tu.TrialStats(jnp.zeros((3, 2)), jnp.full((3, 2), 2, jnp.int32), jnp.zeros(3, jnp.int32), 1)
     with pytest.raises(ValueError, match="PfaLogits: need 0 < pfa_min < pfa_max < 1"):
         tu.PfaLogits(0.5, 0.1)
+
+
+def test_gradient_tuner_init_update_jit_and_do_not_recompile():
+    """The optax-style pair: jitted init and update give finite states of the right
+    shapes, a second update does not recompile, and `tune` is a driver over them (its
+    first step's values are one update of its initial θ)."""
+    stats = _synthetic(special=False)
+    tuner = tu.gradient_tuner(W, max_system_pfa=0.05, bound_z=1.0)
+    batch = tu.prepare(stats)
+    theta0 = tu.PfaLogits().init(0.01, stats.n_nodes)
+    init, update = jax.jit(tuner.init), jax.jit(tuner.update)
+    state = init(theta0)
+    assert isinstance(state, tu.TunerState) and state.multiplier.shape == ()
+    tau = jnp.asarray(0.3)
+    state, step = update(state, batch, tau)
+    assert isinstance(step, tu.TunerStep) and step.rates.pmd_modes.shape == (2,)
+    assert state.theta.shape == (4,) and np.all(np.isfinite(np.asarray(state.theta)))
+    assert np.isfinite(float(step.loss)) and float(state.multiplier) >= 0
+    size = update._cache_size()
+    state, _ = update(state, batch, jnp.asarray(0.2))
+    assert update._cache_size() == size
+    # Unjitted, the same step as `tune`'s first (untested node 3 left out of both).
+    cols = np.array([0, 1, 2])
+    kept = tu.TrialStats(stats.statistic[:, cols], stats.dof[:, cols], stats.mode, 3)
+    plain = tu.gradient_tuner(W)
+    s1, _ = plain.update(plain.init(theta0[cols]), tu.prepare(kept), jnp.asarray(0.5))
+    res = tu.tune(stats, W, steps=2, tau=(0.5, 0.05))
+    got = res.history["values"][1][cols]
+    np.testing.assert_allclose(got, tu.PfaLogits().values(s1.theta), rtol=1e-14)
+
+
+def test_gradient_tuner_rejects_bad_options_when_made():
+    with pytest.raises(ValueError, match="optimizer must be an optax.GradientTransformation"):
+        tu.gradient_tuner(W, optimizer="adam")
+    with pytest.raises(ValueError, match=r"max_system_pfa must lie in \(0, 1\)"):
+        tu.gradient_tuner(W, max_system_pfa=0.0)
+    with pytest.raises(ValueError, match="bound_z must be >= 0 and penalty > 0"):
+        tu.gradient_tuner(W, penalty=0.0)
+    with pytest.raises(ValueError, match="weights must be a non-empty 1-D array"):
+        tu.gradient_tuner([])
+    with pytest.raises(ValueError, match="c1, c2 must be finite"):
+        tu.gradient_tuner(W, c1=-1.0)
+    with pytest.raises(ValueError, match="prepare needs a TrialStats"):
+        tu.prepare(np.zeros((3, 2)))
+
+
+# ------------------------------------------------------------- recorded numbers
+
+
+def _adder_sampler(model):
+    """Adder-gains trials (σ 0.05): t % 3 == 0 nominal, 1 an s-sensor bias of 0.15, 2 an
+    m-sensor bias of 0.12 (numpy noise seeded by the chunk's first index)."""
+    nominal = np.array([1.0, 2.0, 16.0, 8.0, 10.0])
+
+    def sample(keys, index):
+        rng = np.random.default_rng(int(index[0]) + 17)
+        z = nominal + 0.05 * rng.normal(size=(index.size, 5))
+        m = np.where(index % 3 == 0, -1, index % 3 - 1)
+        faulty = np.zeros((index.size, model.n_objects), bool)
+        for k, (sensor, bias) in enumerate((("s_sensor", 0.15), ("m_sensor", 0.12))):
+            z[m == k, model.sensor_names.index(sensor)] += bias
+            faulty[m == k, model.object_names.index(sensor)] = True
+        return Trials(z, faulty)
+
+    return sample
+
+
+def _regression_run() -> dict[str, list[float]]:
+    """A small fixed-seed run of every tuner and of the evaluation."""
+    out = {}
+    stats = _synthetic()
+    res = tu.tune(stats, W, steps=30)
+    out["tune"] = [*res.values, res.history["hard_fom"][-1], res.history["loss"][-1]]
+    bounded = tu.tune(
+        _synthetic(special=False, n_nominal=2000), W, steps=30, max_system_pfa=0.02, bound_z=1.0
+    )
+    out["tune_bounded"] = [*bounded.values, bounded.history["calibration_shift"][0]]
+    out["coordinate"] = list(tu.coordinate_search(stats, W, init=0.01).values)
+    sweep = tu.uniform_sweep(stats, W)
+    out["sweep"] = [sweep.best_pfa, sweep.fom[sweep.best_index]]
+    out["analytic"] = list(tu.analytic_pfa(stats, 2)[0])
+    out["tune_ft"] = list(tu.tune_ft(stats, W, steps=20).values)
+    model = adder_gains(0.05)
+    mode = np.where(np.arange(900) % 3 == 0, -1, np.arange(900) % 3 - 1)
+    sample = _adder_sampler(model)
+    train = tu.trial_stats(model, sample, mode, seed=3, chunk_size=256)
+    trained = tu.tune(train, [0.5, 0.5], steps=50)
+    out["engine_tune"] = list(trained.values)
+    kw = dict(weights=[0.5, 0.5], seed=4, chunk_size=256, c1=1.5, level=0.9)
+    ev = tu.evaluate(model, sample, mode, test=trained.test, **kw)
+    uniform = tu.evaluate(model, sample, mode, test=ChiSquare(0.01), isolate=False, **kw)
+    m = ev.metrics
+    out["evaluate"] = [*m["fom"], *m["pfa"], *m["pmd"], *m["pmd_modes"]["mode_1"]]
+    out["evaluate"] += [*m["correct_isolation_all"], m["mean_suspects"], *uniform.metrics["fom"]]
+    out["fom_difference"] = tu.fom_difference(ev, uniform, [0.5, 0.5], c1=1.5, level=0.9)
+    return {k: [float(v) for v in vs] for k, vs in out.items()}
+
+
+# Recorded from the single-file scs_jax/tuning.py of commit 420b715, before it became a
+# package, with this file's `_regression_run` (x64, as tests/conftest.py):
+#   mkdir /tmp/old && git archive 420b715 | tar -x -C /tmp/old && cd /tmp/old &&
+#   /work/main/.venv/bin/python -c "import jax; jax.config.update('jax_enable_x64', True);
+#   import sys; sys.path.insert(1, '/work/main/tests'); import test_tuning as t;
+#   print(t._regression_run())"
+# The package reproduces every value bit for bit (same platform); the tolerance only
+# allows for another CPU's last-bit rounding.
+RECORDED = {
+    "tune": [
+        0.06625130970421393,
+        0.04197977646957892,
+        0.002336845665829048,
+        0.010000000000000002,
+        0.9228333333333334,
+        -0.9196187822596439,
+    ],
+    "tune_bounded": [
+        0.00995840459490243,
+        0.002339651995726725,
+        0.0012555783770201883,
+        0.010000000000000002,
+        -0.45795357453243923,
+    ],
+    "coordinate": [
+        0.048610293778083256,
+        0.056087548450278954,
+        0.005930610597347198,
+        0.010000000000000002,
+    ],
+    "sweep": [0.03487234060579146, 0.9175],
+    "analytic": [0.1873534773686073, 0.16823486065561383, 0.12040059207544364, 0.01],
+    "tune_ft": [4.452384439972018, 5.761682887693191, 12.47155171519949, 1.0],
+    "engine_tune": [
+        0.001372166502544155,
+        0.012909157722632346,
+        0.001147098629043657,
+        0.17804668252731423,
+        0.22527684623809183,
+    ],
+    "evaluate": [
+        0.73,
+        0.7020532862232676,
+        0.7579467137767324,
+        0.27666666666666667,
+        0.2363230777573196,
+        0.32100250514757106,
+        0.26,
+        0.23088124285405465,
+        0.28911875714594537,
+        0.31666666666666665,
+        0.27429685383288527,
+        0.3623136992979952,
+        0.52,
+        0.4864369210895284,
+        0.5533835190253183,
+        2.3085585585585586,
+        0.6799999999999999,
+        0.6636507219457061,
+        0.6963492780542938,
+    ],
+    "fom_difference": [0.050000000000000024, 0.021468546583886267, 0.07853145341611378],
+}
+
+
+def test_numbers_recorded_before_the_package():
+    got = _regression_run()
+    assert got.keys() == RECORDED.keys()
+    for key, want in RECORDED.items():
+        np.testing.assert_allclose(got[key], want, rtol=1e-12, atol=1e-15, err_msg=key)
 
 
 # ------------------------------------------------------------------- the spacecraft
