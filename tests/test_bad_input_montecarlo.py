@@ -168,7 +168,7 @@ def test_tuning_checks_chunk_size_seed_and_sampler():
         tu.trial_stats(MODEL, narrow, mode, seed=0)
 
 
-def test_trial_stats_refuses_nan_statistics():
+def test_trial_stats_overflow_is_an_infinite_statistic_never_nan():
     mode = np.array([-1] * 4 + [0] * 4)
 
     def overflowing(keys, index):

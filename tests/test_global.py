@@ -335,3 +335,17 @@ def test_per_trial_solver_equals_the_shared_factorization():
     np.testing.assert_array_equal(np.asarray(a.suspects), np.asarray(b.suspects))
     np.testing.assert_allclose(np.asarray(a.estimate), np.asarray(b.estimate), rtol=1e-9)
     np.testing.assert_allclose(np.asarray(a.residual), np.asarray(b.residual), atol=1e-9)
+
+
+def test_global_mode_takes_a_chunk():
+    """diagnose(mode="global", chunk=N) blocks the isolation (it raised TypeError: the
+    chunk is a static field of the mode)."""
+    m = Model(
+        [Gain("g", "u", "y", k=2.0)], [Sensor("su", "u", 0.1), Sensor("sy", "y", 0.1)]
+    ).build()
+    z = np.random.default_rng(0).normal(0, 0.1, (50, 2))
+    z[:5, 1] += 3
+    a = scs.diagnose(m, z, mode="global", chunk=16)
+    b = scs.diagnose(m, z, mode="global")
+    np.testing.assert_array_equal(np.asarray(a.suspects), np.asarray(b.suspects))
+    assert int(a.detected.sum()) >= 5

@@ -302,7 +302,8 @@ class GlobalParity(AbstractMode):
         return Detection(tests, jnp.asarray(out["estimate"]), jnp.asarray(out["residual"]), carry)
 
     def isolate(self, model, readings, params, masks, test, table, *, chunk, place, carry=None):
-        mode = self if chunk is None else eqx.tree_at(lambda m: m.chunk, self, int(chunk))
+        # chunk is a static field: a new mode object, not tree_at (which sets leaves)
+        mode = self if chunk is None else GlobalParity(self.iterations, int(chunk), self.solver)
         out, _ = mode._run(model, readings, params, masks, table, place, carry)
         return out["consistent"]
 
