@@ -28,6 +28,8 @@ MODULES = [
     "timeseries",
     "montecarlo_series",
     "low_level",
+    "low_level_stage",
+    "hierarchy",
 ] + [name for name in ("modes",) if (PACKAGE / name).is_dir() or (PACKAGE / f"{name}.py").exists()]
 
 
