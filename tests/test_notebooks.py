@@ -14,6 +14,7 @@ EXPECT = {
     "02_spacecraft.ipynb": ["thruster_5", "detected"],
     "03_tuning.ipynb": [],
     "04_time_series.ipynb": ["3-of-5", "time to detect"],
+    "05_own_system.ipynb": ["suspects", "superstructures", "held-out"],
 }
 
 
