@@ -3,6 +3,7 @@ or process pool, a Dask cluster), results written here: same records, resumable.
 
 import concurrent.futures
 import json
+import multiprocessing
 
 import pytest
 
@@ -53,7 +54,9 @@ def test_sweep_executor_resumes_and_keeps_finished_points(tmp_path):
 
 
 def test_sweep_executor_process_pool(tmp_path):
-    with concurrent.futures.ProcessPoolExecutor(2) as pool:
+    # spawn, not fork: forking a process that runs JAX's threads can deadlock (JAX warns)
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(2, mp_context=ctx) as pool:
         out = sweep(POINTS[:4], _square, tmp_path / "p.jsonl", progress=False, executor=pool)
     assert [r["result"]["y"] for r in out] == [0, 1, 4, 9]
 
