@@ -103,6 +103,7 @@ def test_global_mode_step_equals_single_step_diagnose():
     assert out.node_names == ("model",)
 
 
+@pytest.mark.slow  # ~30 s of spacecraft compiles; benchmarks/time_series.py checks the same
 def test_spacecraft_carry_steps_equal_diagnose():
     from scs_jax.apps.spacecraft import SpacecraftParams, concat, no_fault, sensor_bias, simulate
     from scs_jax.apps.spacecraft.model import reading_columns, spacecraft_model
