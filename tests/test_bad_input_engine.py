@@ -318,3 +318,19 @@ def test_demo_function_checks_its_options_before_any_work():
         demo(pfa=2)
     with pytest.raises(ValueError, match=r"trials must be an integer >= 1; got 0"):
         demo(trials=0)
+
+
+def test_chain_of_300_sensed_gains_diagnoses_in_bounded_blocks():
+    """Issue 16's memory crash: a chain of 300 sensed gains was killed for memory on its
+    first diagnosis. The family kernels run it in blocks bounded by BLOCK_VALUES values."""
+    from scs_jax.modes.one_pass import BLOCK_VALUES, block_size
+
+    n = 300
+    comps = [Gain(f"g{i}", f"x{i - 1}", f"x{i}", 1.0) for i in range(1, n + 1)]
+    model = Model(comps, [Sensor(f"s{i}", f"x{i}", 0.1) for i in range(n + 1)]).build()
+    z = np.random.default_rng(0).normal(0.0, 0.1, (64, n + 1)).astype(np.float32)
+    z[:, 150] += 3.0
+    out = diagnose(model, z, pfa=1e-4)
+    assert np.asarray(out.detected).all()
+    assert np.asarray(out.suspects)[:, model.candidate_names.index("s150")].all()
+    assert block_size(model, np.float32, None) * 2 * (n + 1) <= 4 * BLOCK_VALUES
