@@ -24,6 +24,9 @@ def pytest_collection_modifyitems(config, items):
     others) run only with SCS_SLOW=1, so `make test` stays near ten minutes."""
     import pytest
 
+    # The scan kernels of tests/test_timeseries.py first: late in a full run their XLA
+    # compile aborted twice (alone, and early, they pass; not understood yet).
+    items.sort(key=lambda item: 0 if item.fspath.basename == "test_timeseries.py" else 1)
     if os.environ.get("SCS_SLOW") == "1":
         return
     skip = pytest.mark.skip(reason="slow: set SCS_SLOW=1 to run")

@@ -61,6 +61,10 @@ def test_sweep_executor_process_pool(tmp_path):
     assert [r["result"]["y"] for r in out] == [0, 1, 4, 9]
 
 
+# Behind SCS_SLOW: full-suite runs aborted inside XLA compiles after this test had run
+# (a Dask LocalCluster in the test process leaves threads and GC hooks behind); alone
+# it passes (`SCS_SLOW=1 pytest tests/test_sweep_executor.py`).
+@pytest.mark.slow
 def test_sweep_executor_dask_local_cluster(tmp_path):
     distributed = pytest.importorskip("distributed")
     with (
