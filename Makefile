@@ -17,8 +17,10 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/python -m scs_jax.cli demo
 
+# One worker per core, at most 4 (XLA compiles are single-threaded; ~2 GB each); each
+# test file stays on one worker, so its kernels compile once.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --maxprocesses 4 --dist loadfile
 
 lint: $(STAMP)
 	$(BIN)/ruff check scs_jax tests benchmarks

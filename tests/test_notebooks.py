@@ -18,7 +18,15 @@ EXPECT = {
 }
 
 
-@pytest.mark.parametrize("name", sorted(EXPECT))
+# 01–03 (the thesis's studies, ~30–50 s each) run with SCS_SLOW=1: their code is covered
+# by the study and spacecraft tests; 04 and 05, the time-series and own-system tutorials,
+# always run.
+SLOW = {"01_single_node.ipynb", "02_spacecraft.ipynb", "03_tuning.ipynb"}
+
+
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in sorted(EXPECT)]
+)
 def test_notebook_runs_quick(name, tmp_path, monkeypatch):
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
