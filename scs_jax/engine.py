@@ -19,7 +19,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from . import notices
 from .consistency import AbstractConsistencyTest, ChiSquare
+from .jaxconfig import default_cache
 from .model import CompiledModel
 from .model._model import RedundancyWarning
 from .modes import AbstractMode, GlobalParity, NodeStats, OnePass, threshold_table
@@ -218,6 +220,7 @@ def _as_readings(model: CompiledModel, readings) -> Array:
 
 
 def _check_inputs(model, readings, pfa, test, mode: AbstractMode):
+    default_cache()
     if not isinstance(model, CompiledModel):
         raise ValueError(f"model must be a built model (Model(...).build()); got {type(model)}.")
     readings = _as_readings(model, readings)
@@ -361,23 +364,26 @@ def diagnose(
     p = _validate_params(model, params, readings.shape[0])
     table = _table(model, test, mode, readings.dtype)
     place = (lambda t: t) if devices is None else (lambda t: shard_trials(t, devices))
-    found = mode.detect(model, readings, p, test, table, place)
+    shape = (id(model), mode.name, readings.shape, readings.dtype.name)
+    with notices.compiling((*shape, "detect"), "the detection kernel for this model"):
+        found = mode.detect(model, readings, p, test, table, place)
     # Bookkeeping on the host (NumPy): jnp here would compile per batch size.
     detected = np.any(np.asarray(found.tests.reject), axis=-1)
     which = np.flatnonzero(detected) if compact else np.arange(readings.shape[0])
-    suspects = isolate_rows(
-        mode,
-        model,
-        readings,
-        p,
-        masks,
-        test,
-        table,
-        which,
-        chunk=chunk,
-        place=place,
-        carry=found.carry,
-    )
+    with notices.compiling((*shape, masks.shape, chunk), "the isolation kernel for this model"):
+        suspects = isolate_rows(
+            mode,
+            model,
+            readings,
+            p,
+            masks,
+            test,
+            table,
+            which,
+            chunk=chunk,
+            place=place,
+            carry=found.carry,
+        )
     suspects &= detected[:, None]
     return Diagnosis(
         jnp.asarray(detected),

@@ -1,13 +1,20 @@
-"""Process-wide JAX settings for the command line and benchmarks (never on import).
+"""JAX's persistent compilation cache, on by default for scs_jax's kernels.
 
-`configure()` turns on JAX's persistent compilation cache: the spacecraft kernels take
-tens of seconds to compile, and a later process loads them from disk instead. The
-package never calls it on import (a library should not change a user's JAX settings);
-`scs-jax` calls it, and a script can:
+The spacecraft kernels take tens of seconds to compile; with the cache a later process
+loads them from disk instead. Importing scs_jax changes no JAX setting. The first
+`diagnose` / `detect` / `diagnose_series` call of a process runs `default_cache()`:
+
+- if JAX already has a cache directory (`jax.config.update("jax_compilation_cache_dir",
+  ...)` or the `JAX_COMPILATION_CACHE_DIR` variable), that one is used, untouched;
+- else, unless ``SCS_JAX_CACHE=0`` (the opt-out), the cache goes to ``$SCS_JAX_CACHE``
+  if set to a path, else ``$XDG_CACHE_HOME/scs_jax/jax`` (``~/.cache/scs_jax/jax``).
+
+Delete that directory to drop the cache. A script can choose the place itself, before
+its first kernel compiles:
 
     from scs_jax.jaxconfig import configure
 
-    configure()                      # or configure("/scratch/jax-cache")
+    configure("/scratch/jax-cache")
 
 One known false alarm comes with the cache on CPUs with AVX-512 (jax-ml/jax#38445).
 There XLA compiles with two LLVM *tuning* attributes added to the host's features,
@@ -45,7 +52,7 @@ import tempfile
 import threading
 from pathlib import Path
 
-__all__ = ["configure"]
+__all__ = ["cache_path", "configure", "default_cache"]
 
 # The loader's false alarm for an LLVM tuning attribute (see the module docstring).
 _TUNING_FEATURE_LOG = re.compile(
@@ -79,12 +86,44 @@ def _without_tuning_feature_logs(load):
     return quiet_load
 
 
+def cache_path() -> Path | None:
+    """Where `default_cache` puts the cache; None when ``SCS_JAX_CACHE=0`` opts out."""
+    env = os.environ.get("SCS_JAX_CACHE", "").strip()
+    if env.lower() in ("0", "false", "off", "no"):
+        return None
+    if env and env.lower() not in ("1", "true", "on", "yes"):
+        return Path(env).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "scs_jax" / "jax"
+
+
+_defaulted = False
+
+
+def default_cache() -> None:
+    """Turn the persistent cache on, once per process, unless JAX has one or the user
+    opted out (module docstring). Called by scs_jax's entry points."""
+    global _defaulted
+    if _defaulted:
+        return
+    _defaulted = True
+    import jax
+
+    if jax.config.jax_compilation_cache_dir:
+        _quiet_loader()
+        return
+    path = cache_path()
+    if path is not None:
+        configure(path)
+
+
 def configure(cache_dir: str | os.PathLike | None = None) -> None:
     """Keep compiled XLA kernels on disk between runs (JAX's persistent compilation cache).
 
     Args:
         cache_dir: where the compiled kernels go. Default: `JAX_COMPILATION_CACHE_DIR`
-            if set (the Makefile sets ``.cache/jax``), else ``~/.cache/scs_jax/jax``.
+            if set (the Makefile sets ``.cache/jax``), else `cache_path()`
+            (``~/.cache/scs_jax/jax``).
 
     Also drops XLA's false-alarm log lines about the ``+prefer-no-gather`` /
     ``+prefer-no-scatter`` tuning attributes when a cached kernel is loaded on a CPU
@@ -92,11 +131,16 @@ def configure(cache_dir: str | os.PathLike | None = None) -> None:
     Process-wide and idempotent; call it before the first kernel compiles.
     """
     import jax
-    from jax._src import compilation_cache
 
-    path = cache_dir or os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    path = cache_dir or os.environ.get("JAX_COMPILATION_CACHE_DIR") or cache_path()
     path = Path(path) if path else Path.home() / ".cache" / "scs_jax" / "jax"
     jax.config.update("jax_compilation_cache_dir", str(path))
+    _quiet_loader()
+
+
+def _quiet_loader() -> None:
+    from jax._src import compilation_cache
+
     load = compilation_cache.get_executable_and_time
     if not getattr(load, "drops_tuning_feature_logs", False):
         compilation_cache.get_executable_and_time = _without_tuning_feature_logs(load)

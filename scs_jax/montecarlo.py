@@ -35,6 +35,7 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
+from . import notices
 from .engine import Diagnosis, diagnose
 from .model import CompiledModel
 from .suspensions import candidate_masks
@@ -377,9 +378,14 @@ def run(
     for start, n, trials in _chunks(model, sampler, n_trials, seed, chunk_size):
         if start == 0:
             bar.note(_COMPILING)
-        diag = diagnose(
-            model, trials.readings, params=trials.params, candidates=candidates, **diagnose_kwargs
-        )
+        with notices.quiet():  # the bar says it
+            diag = diagnose(
+                model,
+                trials.readings,
+                params=trials.params,
+                candidates=candidates,
+                **diagnose_kwargs,
+            )
         diag = jax.tree.map(lambda a, n=n: a[:n], diag)
         faulty = np.asarray(trials.faulty, dtype=bool)[:n]
         total = total.merge(tally(diag, faulty, masks))

@@ -19,6 +19,7 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
+from . import notices
 from . import persistence as ps
 from .model import CompiledModel
 from .montecarlo import _COMPILING, Progress, _check_candidates, _count, _seed, trial_keys
@@ -174,15 +175,16 @@ def run_series(
         if start == 0:
             bar.note(_COMPILING)
         steps = np.shape(trials.readings)[1]
-        out = diagnose_series(
-            model,
-            trials.readings,
-            carry=carry,
-            inputs=trials.inputs,
-            params=trials.params,
-            candidates=candidates,
-            **diagnose_kwargs,
-        )
+        with notices.quiet():  # the bar says it
+            out = diagnose_series(
+                model,
+                trials.readings,
+                carry=carry,
+                inputs=trials.inputs,
+                params=trials.params,
+                candidates=candidates,
+                **diagnose_kwargs,
+            )
         faulty = np.asarray(trials.faulty, bool)
         covers = ~np.any(faulty[:, None, :] & ~masks[None], axis=2) & faulty.any(axis=1)[:, None]
         counts, outcomes = _outcomes(

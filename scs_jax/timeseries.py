@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from . import flat
+from . import flat, notices
 from .consistency import AbstractConsistencyTest
 from .engine import (
     _check_inputs,
@@ -397,9 +397,11 @@ def diagnose_series(
     keep_all = keep == "all"
     if isinstance(mode, OnePass) and mode.method != "vmap":
         shapes = _check_carry(model, carry, state, u, n_tests, z.dtype) if has_state else {}
-        final, kept = _scan_blocks(
-            model, mode, z, u, state, fixed, carry, shapes, test, table, keep_all
-        )
+        key = (id(model), id(carry), z.shape, z.dtype.name, keep_all, "series")
+        with notices.compiling(key, "the time-series kernel for this model"):
+            final, kept = _scan_blocks(
+                model, mode, z, u, state, fixed, carry, shapes, test, table, keep_all
+            )
     else:
         if has_state:
             _check_carry(model, carry, state, u, n_tests, z.dtype)

@@ -24,6 +24,7 @@ MODULES = [
     "montecarlo",
     "tuning",
     "jaxconfig",
+    "notices",
     "persistence",
     "timeseries",
     "montecarlo_series",

@@ -141,7 +141,7 @@ def test_compiled_model_exposes_names():
             "Relation 'f: a -> c': its function failed",
         ),
         (lambda: Model([Gain("g", "a", "a", 1.0)]), "Component 'g' uses a node twice"),
-        (lambda: Model([]), "Model has no components"),
+        (lambda: Model([]), "Model has no components and no sensors"),
     ],
 )
 def test_malformed_models_raise_naming_the_object(build, match):

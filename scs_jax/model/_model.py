@@ -301,8 +301,14 @@ class Model:
                     "(suspects are reported by name); rename one."
                 )
             seen.add(n)
-        if not comps:
-            raise ValueError("Model has no components: add at least one.")
+        # A node no component uses is redundant hardware when two or more sensors read
+        # it (the thesis's low-level case, Fig. 9): tested on its own, isolated among
+        # its sensors. One sensor alone there is a typo or a dangling reading: refused.
+        alone: dict[str, int] = {}
+        for s in sensors:
+            alone[s.node] = alone.get(s.node, 0) + 1
+        if not comps and not sensors:
+            raise ValueError("Model has no components and no sensors: add some.")
 
         touched: dict[str, None] = {}
         for c in comps:
@@ -310,6 +316,12 @@ class Model:
             if len(set(ports)) != len(ports):
                 raise ValueError(f"Component {c.name!r} uses a node twice among its ports {ports}.")
             touched.update((p, None) for p in ports)  # a dict: ordered, O(1) membership
+        touched.update((n, None) for n, k in alone.items() if k >= 2 and n not in touched)
+        if not touched:
+            raise ValueError(
+                "Model has no components and no node with two or more sensors: nothing "
+                "can be checked; add components, or a second sensor at a node."
+            )
         if self.nodes is None:
             node_names = tuple(touched)
         else:
@@ -326,7 +338,8 @@ class Model:
             for n in node_names:
                 if n not in touched:
                     raise ValueError(
-                        f"Node {n!r} is not connected to any component: connect it or remove it."
+                        f"Node {n!r} is not connected to any component nor read by two "
+                        "sensors: connect it or remove it."
                     )
         node_of = {n: i for i, n in enumerate(node_names)}
 
@@ -335,7 +348,8 @@ class Model:
             if s.node not in node_of:
                 raise ValueError(
                     f"Sensor {s.name!r} is attached to node {s.node!r}, which no component "
-                    "uses: connect it or remove the sensor."
+                    "uses: connect it, remove the sensor, or add a second sensor there (a "
+                    "node of redundant sensors)."
                 )
         obj_names = [c.name for c in comps] + [s.name for s in sensors]
         group_members = []

@@ -80,10 +80,14 @@ def propagate(model: CompiledModel, readings: Array, suspended: Array) -> Values
     mean, var, ok = {}, {}, {}
     _messages(model, model.relations, s_val, s_var, s_ok, suspended[:n_comp], mean, var, ok)
     ids = range(len(model.relations))
+
+    def after(first, values):  # a sensor-only model has no relation values
+        return jnp.concatenate([first, jnp.stack(values)]) if values else first
+
     return Values(
-        jnp.concatenate([s_val, jnp.stack([mean[k] for k in ids])]),
-        jnp.concatenate([s_var, jnp.stack([var[k] for k in ids])]),
-        jnp.concatenate([s_ok, jnp.stack([ok[k] for k in ids])]),
+        after(s_val, [mean[k] for k in ids]),
+        after(s_var, [var[k] for k in ids]),
+        after(s_ok, [ok[k] for k in ids]),
     )
 
 
