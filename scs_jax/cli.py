@@ -2,6 +2,7 @@
 
 scs-jax demo [--trials N] [--pfa P] [--out DIR]
 scs-jax reproduce STUDY [--trials N] [--seed S] [--out DIR] [--quick]
+                        [--mode MODE] [--sigma-cmd-model S] [--sigma-cmd-sim S]
 """
 
 from __future__ import annotations
@@ -55,10 +56,16 @@ STUDIES = {
         "noise_free",
         "§4.4: every single fault at tiny noise, its suspect set",
     ),
+    "sigma-cmd": (
+        "scs_jax.apps.spacecraft.study_detection",
+        "sigma_cmd_sweep",
+        "SPEC §10.3: Figs. 20, 22 vs the command σ the model assumes",
+    ),
 }
 
 
 MODE_STUDIES = ("fig21", "fig22", "noise_free")
+CMD_STUDIES = ("fig20", "fig22", "fig27")  # take --sigma-cmd-model / --sigma-cmd-sim
 
 
 def _study(name: str):
@@ -102,9 +109,31 @@ def main(argv=None) -> int:
         help="consistency mode for the studies that take one (fig21, fig22, noise_free); "
         "default one_pass, the thesis's method",
     )
+    for flag, what in (("model", "the model assumes"), ("sim", "the simulator draws")):
+        r.add_argument(
+            f"--sigma-cmd-{flag}",
+            type=float,
+            default=None,
+            metavar="S",
+            help=f"command read-back σ {what} (SPEC §10.3; {', '.join(CMD_STUDIES)}); "
+            "default 0, exact commands",
+        )
     args = parser.parse_args(argv)
     if getattr(args, "mode", "one_pass") != "one_pass" and args.study not in MODE_STUDIES:
         parser.error(f"--mode applies to {', '.join(MODE_STUDIES)}; not to {args.study}")
+    sigmas = {
+        f"sigma_cmd_{k}": v
+        for k in ("model", "sim")
+        if (v := getattr(args, f"sigma_cmd_{k}", None)) is not None
+    }
+    if sigmas and args.study not in CMD_STUDIES:
+        parser.error(
+            f"--sigma-cmd-model/--sigma-cmd-sim apply to {', '.join(CMD_STUDIES)}; "
+            f"not to {args.study}"
+        )
+    for k, v in sigmas.items():
+        if not v >= 0 or v == float("inf"):  # NaN fails too
+            parser.error(f"--{k.replace('_', '-')} must be a finite number >= 0; got {v}")
     if getattr(args, "trials", None) is not None and args.trials < 1:
         parser.error(f"--trials must be >= 1; got {args.trials}")
     if args.command == "demo" and not 0 < args.pfa < 1:  # NaN fails too
@@ -122,11 +151,14 @@ def main(argv=None) -> int:
     out = Path(args.out)
     for name in names:
         extra = {"mode": args.mode} if args.mode != "one_pass" else {}
+        extra.update(sigmas)
+        if name == "sigma-cmd":  # minutes in full: show its progress
+            extra["progress"] = True
         result, text = _study(name)(
             out, trials=args.trials, seed=args.seed, quick=args.quick, **extra
         )
         print(text)
-        path = out / f"{name}.json"
+        path = out / f"{name.replace('-', '_')}.json"
         if not path.exists():
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps(result, indent=1, default=float))

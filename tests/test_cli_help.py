@@ -16,7 +16,7 @@ def test_reproduce_help_describes_every_study(capsys):
         cli.main(["reproduce", "--help"])
     assert exit_.value.code == 0
     help_ = capsys.readouterr().out
-    studies = dict(re.findall(r"^  (\w+) +(\S.*)$", help_.split("studies:")[1], re.M))
+    studies = dict(re.findall(r"^  ([\w-]+) +(\S.*)$", help_.split("studies:")[1], re.M))
     assert list(studies) == [*cli.STUDIES, "all"]
     assert studies["fig20"] == "Fig. 20, §4.4.1: spacecraft system P(FA) vs node P(FA)"
     assert studies["all"] == "every study above, in order"

@@ -77,6 +77,8 @@ def test_fig20_writes_json_with_the_required_keys(f20):
         assert p["trials"] == FIG20_TRIALS
         assert p["ci"][0] <= p["system_pfa"] <= p["ci"][1]
     assert saved["sensitivity"][0]["cmd_sd"] == 0.0
+    assert saved["sigma_cmd_model"] == saved["sigma_cmd_sim"] == 0.0  # SPEC §10.3 default
+    assert saved["prediction"]["valid"] and saved["slope_se"] > 0
     assert (out / "fig20.csv").exists()
     assert "thesis" in text and "prediction" in text
 

@@ -117,6 +117,8 @@ def test_fig27_ft_thresholds_and_keys(fig27_run):
     bias = 8 * si.BIAS_UNIT
     assert math.isfinite(t) and 0 < t < 3 * bias
     assert set(on_disk["ft_thresholds"]) == {"ax"}
+    # SPEC §10.3: exact commands, simulated and modelled, by default
+    assert (on_disk["setting"]["sigma_cmd_model"], on_disk["setting"]["sigma_cmd_sim"]) == (0, 0)
     for method in ("scs", "ft"):
         for trials in ("fresh", "tuning"):
             assert [p["ratio"] for p in on_disk[method][trials]] == [8.0]

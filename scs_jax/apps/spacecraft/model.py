@@ -222,7 +222,7 @@ def spacecraft_model(
         if kind in node_of:
             if kind == "temp" and not temperature_sensors:
                 continue
-            sigma = p.cmd_sd if kind == "cmd" else p.temp_sd
+            sigma = p.model_cmd_sd if kind == "cmd" else p.temp_sd
             sensors.append(Sensor(name, f"{node_of[kind]}{idx}", sigma))
         elif kind == "accel":
             sensors.append(Sensor(name, f"a{idx}", p.accel_sd))

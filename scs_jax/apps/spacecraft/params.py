@@ -184,6 +184,12 @@ def _sd(name: str, default: float) -> Any:
     return eqx.field(default=default, converter=_scalar(name, lower=0.0))
 
 
+def _optional_sd(name: str) -> Callable[[Any], Any]:
+    """Converter: None, or a σ as `_sd` validates it."""
+    convert = _scalar(name, lower=0.0)
+    return lambda x: None if x is None else convert(x)
+
+
 class SpacecraftParams(eqx.Module):
     """The spacecraft of thesis ch. 4 (Tables 1-3), frozen; override with `replace`.
 
@@ -202,8 +208,14 @@ class SpacecraftParams(eqx.Module):
         gps_sd: 1.2 m, σ of each GPS position axis (Table 2, Eq. 4.9).
         temp_off, temp_on: 300 K, 400 K nominal thruster temperature (Eq. 4.10).
         temp_sd: 5 K, σ of each temperature sensor (Table 2).
-        cmd_sd: 0 (exact), σ of each command read-back (SPEC §10.3: not in the
+        cmd_sd: 0 (exact), σ of each *simulated* command read-back, and the σ the
+            model assumes for it unless `cmd_model_sd` is set (SPEC §10.3: not in the
             thesis, whose commands are "known perfectly"; a parameter for sweeps).
+        cmd_model_sd: None (default: `cmd_sd`), σ the constraint model assumes for each
+            command sensor, apart from the simulation. SPEC §10.3's other reading: the
+            simulator's commands stay exact unless `cmd_sd` > 0, while the model treats
+            the read-back as uncertain by σ `cmd_model_sd`. `model_cmd_sd` is the σ the
+            model uses.
         r0, v0: [3] m, m/s, position and velocity at the start of the step.
         dt_vhm: 1 s, one VHM / control / sensor step; the constraint model's integrator
             dt (SPEC §10.5). Static.
@@ -247,6 +259,7 @@ class SpacecraftParams(eqx.Module):
     temp_on: float = eqx.field(default=400.0, converter=_scalar("temp_on", lower=0.0))
     temp_sd: float = _sd("temp_sd", 5.0)
     cmd_sd: float = _sd("cmd_sd", 0.0)
+    cmd_model_sd: float | None = eqx.field(default=None, converter=_optional_sd("cmd_model_sd"))
     r0: np.ndarray = eqx.field(default=(0.0, 0.0, 0.0), converter=_array("r0", (3,)))
     v0: np.ndarray = eqx.field(default=(0.0, 0.0, 0.0), converter=_array("v0", (3,)))
     dt_vhm: float = eqx.field(
@@ -277,6 +290,12 @@ class SpacecraftParams(eqx.Module):
     def n_substeps(self) -> int:
         """Integration steps per VHM step: dt_vhm / dt_sim (100)."""
         return round(self.dt_vhm / self.dt_sim)
+
+    @property
+    def model_cmd_sd(self) -> float:
+        """σ the constraint model assumes for a command sensor: `cmd_model_sd`, or
+        `cmd_sd` when that is None."""
+        return self.cmd_sd if self.cmd_model_sd is None else self.cmd_model_sd
 
     @property
     def n_sensors(self) -> int:

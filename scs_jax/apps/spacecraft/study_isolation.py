@@ -39,6 +39,10 @@ Thesis ambiguities that change a result, each a parameter, both sides reported:
   tunes ay and az, each for the same bias on its own MIMU channel.
 - SCS's node P(FA) of 0.007 (`scs_pfa`): a variant uses instead the node P(FA) at which
   our system P(FA) equals what 0.007 gave the thesis (Fig. 20: 2.9 × 0.007 + 0.00015).
+- The command read-back σ (SPEC §10.3), `sigma_cmd_sim` (the simulator's `cmd_sd`) and
+  `sigma_cmd_model` (the σ the model assumes, `cmd_model_sd`); both 0 by default, the
+  thesis's "commands are known perfectly". `study_detection.sigma_cmd_sweep` shows what
+  a model σ with exact simulated commands does.
 """
 
 from __future__ import annotations
@@ -140,6 +144,21 @@ THESIS_FIG27 = {
 # ----------------------------------------------------------------------------- models
 
 
+def _cmd_params(params: SpacecraftParams, sim: float, model: float) -> SpacecraftParams:
+    """`params` with simulated command σ `sim` and model command σ `model` (SPEC §10.3).
+
+    Equal σ's leave `cmd_model_sd` None, so the defaults (0, 0) give back `params`
+    itself and today's compiled kernels."""
+    sim, model = float(sim), float(model)
+    return params.replace(cmd_sd=sim, cmd_model_sd=None if model == sim else model)
+
+
+def _sim_params(params: SpacecraftParams) -> SpacecraftParams:
+    """`params` as the simulator needs them: `cmd_model_sd` (the model's alone) dropped,
+    so every model σ_cmd shares one pytree structure and the simulator's kernels."""
+    return params.replace(cmd_model_sd=None)
+
+
 def accel_study_model(
     params: SpacecraftParams | None = None, *, gps_to_accel: bool = True
 ) -> CompiledModel:
@@ -160,7 +179,8 @@ def accel_node_sigmas(
     """
     d = np.asarray(force_directions(params))[:, axis]
     d = d[np.abs(d) > 1e-12]
-    f_var = np.sum((params.cmd_sd * params.thrust_nominal * d) ** 2 + (params.thrust_sd * d) ** 2)
+    cmd = params.model_cmd_sd  # the model's belief: the forces come from the command reading
+    f_var = np.sum((cmd * params.thrust_nominal * d) ** 2 + (params.thrust_sd * d) ** 2)
     out = [params.accel_sd]
     if params.redundant_accel:
         out.append(params.accel2_sd)
@@ -422,8 +442,13 @@ def fig22(
     variants: bool | None = None,
     diagnostic_pfa: float = 1e-3,
     mode: str = "one_pass",
+    sigma_cmd_model: float = 0.0,
+    sigma_cmd_sim: float = 0.0,
 ) -> tuple[dict, str]:
     """Figs. 22–23: x-accelerometer bias 9 × 0.00212 m/s², MIMU vs LN200 accelerometers.
+
+    `sigma_cmd_model`, `sigma_cmd_sim`: the command read-back σ the model assumes and
+    the simulator draws (SPEC §10.3; 0 and 0, exact commands, by default).
 
     `mode` "global": the whole model's parity test; the ROC's P(FA) axis is then that
     one test's P(FA), and the per-node diagnostics are left out.
@@ -439,7 +464,7 @@ def fig22(
     def study(g: bool) -> dict:
         res: dict[str, Any] = {"points": []}
         for imu, sd in (("mimu", BIAS_UNIT), ("ln200", LN200_ACCEL_SD)):
-            params = SpacecraftParams(accel_sd=sd)
+            params = _cmd_params(SpacecraftParams(accel_sd=sd), sigma_cmd_sim, sigma_cmd_model)
             model = accel_study_model(params, gps_to_accel=g)
             pts = _roc_series(
                 model,
@@ -480,6 +505,8 @@ def fig22(
             "gps_to_accel": gps_to_accel,
             "dtype": "float32",
             "mode": mode,
+            "sigma_cmd_model": float(sigma_cmd_model),
+            "sigma_cmd_sim": float(sigma_cmd_sim),
         },
         "diagnostics": main["diagnostics"],
         "variants": {},
@@ -496,7 +523,8 @@ def _fig22_text(r: dict) -> str:
     lines = [
         f"Fig. 22–23 (thesis §4.4.3): accel_x bias {s['bias']:.5f} m/s² (9 × 0.00212), "
         f"{s['trials'][0]} nominal + {s['trials'][1]} faulty trials per point, seed {s['seed']}, "
-        f"gps_to_accel={s['gps_to_accel']}",
+        f"gps_to_accel={s['gps_to_accel']}, command σ model {s['sigma_cmd_model']:g} / "
+        f"simulated {s['sigma_cmd_sim']:g}",
     ]
     for imu in ("mimu", "ln200"):
         pts = [p for p in r["points"] if p["imu"] == imu]
@@ -781,6 +809,8 @@ def fig27(
     gps_to_accel: bool = False,
     ft_nodes: str = "ax",
     variants: bool | None = None,
+    sigma_cmd_model: float = 0.0,
+    sigma_cmd_sim: float = 0.0,
 ) -> tuple[dict, str]:
     """Figs. 26–28 (§4.4.4): redundant accelerometers (MIMU + LN200 per axis), bias
     ratio × 0.00212 on the MIMU x channel, ratio 5…10; SCS at node P(FA) `scs_pfa`
@@ -791,13 +821,15 @@ def fig27(
     ones, the thesis's practice). `variants` (default: not quick) adds the other
     `gps_to_accel`, `ft_nodes="accel"`, and SCS at the node P(FA) that gives our model
     the system P(FA) the thesis's 0.007 gave its own (Fig. 20's fit).
+    `sigma_cmd_model`, `sigma_cmd_sim`: the command read-back σ the model assumes and
+    the simulator draws (SPEC §10.3; 0 and 0 by default).
     """
     if ft_nodes not in ("ax", "accel"):
         raise ValueError(f"ft_nodes must be 'ax' or 'accel'; got {ft_nodes!r}.")
     start = time.perf_counter()
     trials = trials or (QUICK_TRIALS if quick else DEFAULT_TRIALS)
     ratios = tuple(float(r) for r in (ratios or (FIG27_QUICK_RATIOS if quick else FIG27_RATIOS)))
-    params = SpacecraftParams(redundant_accel=True)
+    params = _cmd_params(SpacecraftParams(redundant_accel=True), sigma_cmd_sim, sigma_cmd_model)
     kw = {
         "gps_to_accel": gps_to_accel,
         "ft_nodes": ft_nodes,
@@ -823,6 +855,8 @@ def fig27(
             "accel_sd": params.accel_sd,
             "accel2_sd": params.accel2_sd,
             "dtype": "float32",
+            "sigma_cmd_model": float(sigma_cmd_model),
+            "sigma_cmd_sim": float(sigma_cmd_sim),
         },
         "diagnostics": main["diagnostics"],
         "variants": {},
@@ -874,7 +908,8 @@ def _fig27_text(r: dict) -> str:
         f"Fig. 27–28 (thesis §4.4.4): redundant accelerometers, accel_x (MIMU) bias = ratio × "
         f"{BIAS_UNIT}, {s['trials'][0]} + {s['trials'][1]} trials per point; SCS node P(FA) "
         f"{s['scs_pfa']:g}; FT tuned at ratio {s['tune_ratio']:g} on nodes {s['ft_nodes']} "
-        f"(others high), gps_to_accel={s['gps_to_accel']}",
+        f"(others high), gps_to_accel={s['gps_to_accel']}, command σ model "
+        f"{s['sigma_cmd_model']:g} / simulated {s['sigma_cmd_sim']:g}",
         f"  FT thresholds (m/s²): {thr}; tuning FOM {tf}",
         "  two trial sets: fresh (scored) and tuning (FT tuned on them, the thesis's practice)",
         "  ratio | set    | SCS: P(FA)  P(MD)   FOM  corr/det corr/all | FT: P(FA)  P(MD)   FOM"
