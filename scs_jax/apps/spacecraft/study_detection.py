@@ -848,12 +848,18 @@ def _plot_sigma_cmd(r: dict):
     )
     iso_ax.axhspan(*th["correct_isolation"], color="r", alpha=0.12, label="thesis range (MIMU)")
     sus = iso_ax.twinx()
-    sus.plot(x, [a["mean_suspects"] for a in iso], "s:", color="grey", label="mean suspects")
+    sus.plot(x, [a["mean_suspects"] for a in iso], "s:", color="grey")
     sus.axhline(th["mean_suspects"], color="grey", lw=0.8, ls="--")
-    sus.set_ylabel("mean suspects (grey; thesis ≈ 8 dashed)")
+    sus.set_ylabel("mean suspects (grey squares; thesis ≈ 8, dashed)")
     iso_ax.set(ylabel="correct isolation", title="Fig. 22 MIMU accel_x bias, node P(FA) 0.007")
+    s = r["setting"]
+    fig.suptitle(
+        f"Command σ assumed by the model, simulated commands σ {s['sigma_cmd_sim']:g} "
+        f"(SPEC §10.3); {s['fig20_trials_per_point']} trials per Fig. 20 point, "
+        f"{s['isolation_trials'][0]} + {s['isolation_trials'][1]} for the isolation point"
+    )
     for ax in (slope_ax, pfa_ax, iso_ax):
-        ax.set_xlabel("σ_cmd assumed by the model (commands simulated exact)")
+        ax.set_xlabel("model σ_cmd")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="best")
     return fig
