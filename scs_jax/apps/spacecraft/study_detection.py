@@ -33,6 +33,11 @@ with t_k = χ²⁻¹(1 − p | k) (`predicted_system_pfa`). q(p) ≈ 1.6 p, so t
 ≈ 11 + 3 · 1.6 ≈ 16 at small p (14.6 fitted over 0.0005–0.01, the curve bends):
 about five times the thesis's 2.9, which is what *three* independent tests would
 give. `nominal_test_structure` checks these claims on the simulated trials.
+
+A command σ S in the *model* alone (`cmd_model_sd`, commands simulated exact; SPEC
+§10.3's other reading) scales the thruster tests' statistic by 0.0025 / (S² + 0.0025):
+from S ≈ 0.06 they hardly fire and the three position tests are left, slope ≈ 3
+(`sigma_cmd_sweep`).
 """
 
 from __future__ import annotations
