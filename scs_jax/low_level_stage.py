@@ -59,7 +59,8 @@ from jax import Array
 
 from .engine import Diagnosis, diagnose
 from .low_level import LowLevel, _check_scalar_pfa, redundant_check
-from .model import CompiledModel, Group, Model, Sensor
+from .model import CompiledModel, Model, Sensor
+from .model_edit import groups_of, sensors_of
 
 __all__ = ["LowLevelStage", "StagedDiagnosis"]
 
@@ -201,19 +202,15 @@ class LowLevelStage:
 
         # Reduced sensors in the full model's order, a set at its first sensor's place.
         sensors, source = [], []  # source: full column (int) or set name
-        for i, s in enumerate(model.sensor_names):
-            node = model.node_names[model.sensor_node[i]]
-            k = set_of.get(s)
+        for i, s in enumerate(sensors_of(model)):
+            k = set_of.get(s.name)
             if k is None:
-                sensors.append(Sensor(s, node, float(sigma[i])))
+                sensors.append(s)
                 source.append(i)
-            elif s == self.sets[k][0]:
-                sensors.append(Sensor(k, node, _fused_sigma(self.set_sigma[k])))
+            elif s.name == self.sets[k][0]:
+                sensors.append(Sensor(k, s.node, _fused_sigma(self.set_sigma[k])))
                 source.append(k)
-        groups = []
-        for g, idx in zip(model.group_names, model.group_members, strict=True):
-            members = [set_of.get(model.object_names[i], model.object_names[i]) for i in idx]
-            groups.append(Group(g, tuple(dict.fromkeys(members))))
+        groups = groups_of(model, {s: (k,) for s, k in set_of.items()})
         self.reduced = Model(model.components, sensors, groups, nodes=model.node_names).build()
         self._plain_red = np.array([j for j, c in enumerate(source) if not isinstance(c, str)])
         self._plain_full = np.array([c for c in source if not isinstance(c, str)])

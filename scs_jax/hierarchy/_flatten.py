@@ -9,6 +9,7 @@ from collections.abc import Mapping
 import equinox as eqx
 
 from ..model import AbstractComponent, CompiledModel, Group, Model, Relation, Sensor
+from ..model_edit import groups_of, sensors_of
 from ._declare import CompiledHierarchy, Hierarchy
 from ._tables import _SEP
 
@@ -89,28 +90,19 @@ def flatten(h: CompiledHierarchy | Hierarchy) -> CompiledModel:
             continue
         sub, nodes, objects = inside[c.name]
         comps += [_rename(sc, objects[sc.name], nodes) for sc in sub.components]
-    sensors = [
-        Sensor(n, top.node_names[top.sensor_node[i]], float(top.sensor_sigma[i]))
-        for i, n in enumerate(top.sensor_names)
-    ]
+    sensors = sensors_of(top)
     for name, (sub, nodes, objects) in inside.items():
         shared = dict(h.shared[h.subsystem_names.index(name)])
         sensors += [
-            Sensor(objects[n], nodes[sub.node_names[k]], float(sigma))
-            for n, k, sigma in zip(sub.sensor_names, sub.sensor_node, sub.sensor_sigma, strict=True)
-            if n not in shared
+            Sensor(objects[s.name], nodes[s.node], s.sigma)
+            for s in sensors_of(sub)
+            if s.name not in shared
         ]
-    groups = []
-    for g, members in zip(top.group_names, top.group_members, strict=True):
-        names: list[str] = []
-        for i in members:
-            o = top.object_names[i]
-            new = [inside[o][2][c] for c in inside[o][0].component_names] if o in inside else [o]
-            names += [n for n in new if n not in names]
-        groups.append(Group(g, tuple(names)))
+    parts = {
+        o: [objects[c] for c in sub.component_names] for o, (sub, _, objects) in inside.items()
+    }
+    groups = groups_of(top, parts)
     for name, (sub, _, objects) in inside.items():
-        for g, members in zip(sub.group_names, sub.group_members, strict=True):
-            groups.append(
-                Group(f"{name}{_SEP}{g}", tuple(objects[sub.object_names[i]] for i in members))
-            )
+        renamed = {o: (n,) for o, n in objects.items()}
+        groups += [Group(f"{name}{_SEP}{g.name}", g.members) for g in groups_of(sub, renamed)]
     return Model(comps, sensors, groups).build()
