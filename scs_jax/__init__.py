@@ -16,6 +16,8 @@ from .engine import NodeStats as NodeStats
 from .engine import PrecisionWarning as PrecisionWarning
 from .engine import detect as detect
 from .engine import diagnose as diagnose
+from .explain import Explanation as Explanation
+from .explain import explain as explain
 from .isolability import Isolability as Isolability
 from .isolability import isolability as isolability
 from .isolability import linear_isolability as linear_isolability
