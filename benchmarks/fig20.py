@@ -5,7 +5,7 @@
 10,000 trials per point (quick 500), with the command read-back σ sensitivity
 (cmd_sd 0, 0.01, 0.1, 0.5). Writes fig20.json, .csv and .png to DIR (default results/)
 and prints ours beside the thesis's and the analytic prediction. The study itself is
-`scs_jax.apps.spacecraft.study_detection.fig20`.
+`scs_jax.studies.fig20.fig20`.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@
 1000 trials per point (quick 200); SNR 0 is the model without temperature sensors
 (Fig. 17), also reported as its own line. Writes fig21.json, .csv and .png to DIR
 (default results/) and prints ours beside the thesis's. The study itself is
-`scs_jax.apps.spacecraft.study_detection.fig21`.
+`scs_jax.studies.fig21.fig21`.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
     python benchmarks/fig24.py [--quick] [--trials N] [--seed S] [--out DIR]
 
 Writes fig24.json, .csv and (with matplotlib) .png to DIR (default results/) and prints
-ours beside the thesis's. The study is `scs_jax.apps.spacecraft.study_isolation.fig24`.
+ours beside the thesis's. The study is `scs_jax.studies.roc.fig24`.
 """
 
 from __future__ import annotations

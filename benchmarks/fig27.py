@@ -3,7 +3,7 @@
     python benchmarks/fig27.py [--quick] [--trials N] [--seed S] [--out DIR]
 
 Writes fig27.json, .csv and (with matplotlib) .png to DIR (default results/) and prints
-ours beside the thesis's. The study is `scs_jax.apps.spacecraft.study_isolation.fig27`.
+ours beside the thesis's. The study is `scs_jax.studies.fig27.fig27`.
 """
 
 from __future__ import annotations

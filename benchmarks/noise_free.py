@@ -4,7 +4,7 @@
 
 4 trials per fault (quick 1), Fig. 16 and Fig. 17 models. Writes noise_free.json,
 .csv, .png and the markdown table noise_free.md to DIR (default results/) and prints the
-suspect sets. The study itself is `scs_jax.apps.spacecraft.study_detection.noise_free`.
+suspect sets. The study itself is `scs_jax.studies.noise_free.noise_free`.
 """
 
 from __future__ import annotations

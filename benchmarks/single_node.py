@@ -5,7 +5,8 @@
 
 Writes single_node_<axis>.json, .csv and .png per axis reading to DIR (default
 results/single_node) and prints the tables with the retentions beside the thesis's
-97 % (SCS) and 87 % (FT). The study itself is `scs_jax.single_node`.
+97 % (SCS) and 87 % (FT). The study itself is `scs_jax.studies.single_node` (its
+report `scs_jax.studies.fig11`).
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ import sys
 import time
 from collections.abc import Sequence
 
-from scs_jax.single_node import AXES, reproduce
+from scs_jax.studies.fig11 import reproduce
+from scs_jax.studies.single_node import AXES
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -51,9 +51,7 @@ def _default(x: Any) -> Any:
 
 def _strip(x: Any) -> Any:
     if isinstance(x, dict):
-        return {
-            str(k): _strip(v) for k, v in x.items() if not any(s in str(k) for s in _VARYING)
-        }
+        return {str(k): _strip(v) for k, v in x.items() if not any(s in str(k) for s in _VARYING)}
     if isinstance(x, list | tuple):
         return [_strip(v) for v in x]
     return x

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import sys
 from pathlib import Path
 
@@ -17,47 +16,47 @@ from pathlib import Path
 # text) and writes DIR/STUDY.json. The descriptions are `scs-jax reproduce --help`'s.
 STUDIES = {
     "fig11": (
-        "scs_jax.reproduce",
+        "scs_jax.studies.fig11",
         "fig11",
         "Figs. 11-12, §3.3.2: one node, 3 values, SCS vs FT as one degrades",
     ),
     "fig13": (
-        "scs_jax.reproduce",
+        "scs_jax.studies.fig11",
         "fig13",
         "Fig. 13, §3.3.2: one node, 2 values, where SCS and FT coincide",
     ),
     "fig20": (
-        "scs_jax.apps.spacecraft.study_detection",
+        "scs_jax.studies.fig20",
         "fig20",
         "Fig. 20, §4.4.1: spacecraft system P(FA) vs node P(FA)",
     ),
     "fig21": (
-        "scs_jax.apps.spacecraft.study_detection",
+        "scs_jax.studies.fig21",
         "fig21",
         "Fig. 21, §4.4.2: thruster 5 off, suspects vs temperature SNR",
     ),
     "fig22": (
-        "scs_jax.apps.spacecraft.study_isolation",
+        "scs_jax.studies.roc",
         "fig22",
         "Figs. 22-23: accelerometer bias ROC, MIMU vs LN200",
     ),
     "fig24": (
-        "scs_jax.apps.spacecraft.study_isolation",
+        "scs_jax.studies.roc",
         "fig24",
         "Figs. 24-25: the Fig. 22 fault at thrust/env. noise 100 and 10",
     ),
     "fig27": (
-        "scs_jax.apps.spacecraft.study_isolation",
+        "scs_jax.studies.fig27",
         "fig27",
         "Figs. 26-28, §4.4.4: redundant accelerometers, SCS vs tuned FT",
     ),
     "noise_free": (
-        "scs_jax.apps.spacecraft.study_detection",
+        "scs_jax.studies.noise_free",
         "noise_free",
         "§4.4: every single fault at tiny noise, its suspect set",
     ),
     "sigma-cmd": (
-        "scs_jax.apps.spacecraft.study_detection",
+        "scs_jax.studies.sigma_cmd",
         "sigma_cmd_sweep",
         "SPEC §10.3: Figs. 20, 22 vs the command σ the model assumes",
     ),
@@ -147,6 +146,8 @@ def main(argv=None) -> int:
 
         demo(trials=args.trials, pfa=args.pfa, seed=args.seed, out=args.out)
         return 0
+    from .studies.report import write_json
+
     names = list(STUDIES) if args.study == "all" else [args.study]
     out = Path(args.out)
     for name in names:
@@ -160,8 +161,7 @@ def main(argv=None) -> int:
         print(text)
         path = out / f"{name.replace('-', '_')}.json"
         if not path.exists():
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(json.dumps(result, indent=1, default=float))
+            write_json(result, path, indent=1)
         print(f"wrote {path}")
     return 0
 

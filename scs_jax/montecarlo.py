@@ -45,7 +45,20 @@ try:
 except ImportError:  # not POSIX: sweeps take no lock
     fcntl = None
 
-__all__ = ["Tally", "Trials", "false_alarms", "metrics", "run", "sweep", "tally", "wilson"]
+__all__ = [
+    "Tally",
+    "Trials",
+    "chunks",
+    "diagnosed_chunks",
+    "false_alarms",
+    "fom_interval",
+    "metrics",
+    "run",
+    "sweep",
+    "tally",
+    "trial_keys",
+    "wilson",
+]
 
 
 class Trials(NamedTuple):
@@ -159,6 +172,14 @@ def false_alarms(
     return rows
 
 
+def fom_interval(pfa: Sequence[float], pmd: Sequence[float], c1: float = 1.0, c2: float = 1.0):
+    """The FOM (Eq. 3.6) of P(FA) and P(MD), each [value, lo, hi], with its interval: the
+    two half-widths combined in quadrature (independent trial sets). [fom, lo, hi]."""
+    f = 1 - (c1 * pfa[0] + c2 * pmd[0]) / (c1 + c2)
+    half = math.hypot(c1 * (pfa[2] - pfa[1]) / 2, c2 * (pmd[2] - pmd[1]) / 2) / (c1 + c2)
+    return [f, f - half, f + half]
+
+
 def metrics(t: Tally, *, c1: float = 1.0, c2: float = 1.0, level: float = 0.95) -> dict:
     """System-level metrics with `level` confidence intervals ([value, lo, hi]).
 
@@ -176,12 +197,7 @@ def metrics(t: Tally, *, c1: float = 1.0, c2: float = 1.0, level: float = 0.95) 
     pmd = wilson(t.faulty - t.detected, t.faulty, level)
     out: dict[str, Any] = {"trials": {"nominal": t.nominal, "faulty": t.faulty}}
     out["pfa"], out["pmd"] = list(pfa), list(pmd)
-    if t.nominal and t.faulty:
-        f = 1 - (c1 * pfa[0] + c2 * pmd[0]) / (c1 + c2)
-        half = math.hypot(c1 * (pfa[2] - pfa[1]) / 2, c2 * (pmd[2] - pmd[1]) / 2) / (c1 + c2)
-        out["fom"] = [f, f - half, f + half]
-    else:
-        out["fom"] = [math.nan] * 3
+    out["fom"] = fom_interval(pfa, pmd, c1, c2) if t.nominal and t.faulty else [math.nan] * 3
     out["correct_isolation_detected"] = list(wilson(t.correct, t.detected, level))
     out["correct_isolation_all"] = list(wilson(t.correct, t.faulty, level))
     out["mean_suspects"] = t.suspects / t.detected if t.detected else math.nan
@@ -298,26 +314,52 @@ def _check_trials(trials: Any, size: int, model: CompiledModel) -> None:
         )
 
 
-def _chunks(
+def chunks(
     model: CompiledModel,
     sampler: Callable[[jax.Array, np.ndarray], Trials],
     n_trials: int,
+    *,
     seed: int,
     chunk_size: int,
+    pad_to: int | None = None,
 ) -> Iterator[tuple[int, int, Trials]]:
-    """(start, n, trials) over fixed-shape chunks of sampled, checked trials.
+    """(start, n, trials) over fixed-shape chunks of sampled, checked trials: the one
+    chunk-and-pad loop of `run`, the studies and `scs_jax.tuning`.
 
-    The last chunk is padded (repeating its last trial) so every chunk has one shape and
-    compiles once; only its first n rows are trials to count.
+    Trial t is drawn from key t of `trial_keys(seed, n_trials)`, whatever the chunking.
+    Every chunk has `pad_to` rows (default min(chunk_size, n_trials)), the last one
+    padded by repeating its last trial, so each chunk shape compiles once; only the
+    first n rows of a chunk are trials to count.
     """
     keys = trial_keys(seed, n_trials)
-    size = min(chunk_size, n_trials)
+    size = min(chunk_size, n_trials) if pad_to is None else pad_to
     for start in range(0, n_trials, chunk_size):
         n = min(chunk_size, n_trials - start)
         index = np.minimum(np.arange(start, start + size), start + n - 1)
         trials = sampler(keys[index], index)
         _check_trials(trials, size, model)
         yield start, n, trials
+
+
+def diagnosed_chunks(
+    model: CompiledModel,
+    sampler: Callable[[jax.Array, np.ndarray], Trials],
+    n_trials: int,
+    *,
+    seed: int,
+    chunk_size: int,
+    pad_to: int | None = None,
+    **diagnose_kwargs: Any,
+) -> Iterator[tuple[int, Diagnosis, np.ndarray]]:
+    """(start, diagnosis, faulty) per chunk of `chunks`, padded rows dropped: `diagnose`
+    of each chunk's readings with its params and `diagnose_kwargs`."""
+    for start, n, trials in chunks(
+        model, sampler, n_trials, seed=seed, chunk_size=chunk_size, pad_to=pad_to
+    ):
+        with notices.quiet():  # a progress bar says it
+            diag = diagnose(model, trials.readings, params=trials.params, **diagnose_kwargs)
+        diag = jax.tree.map(lambda a, n=n: a[:n], diag)
+        yield start, diag, np.asarray(trials.faulty, dtype=bool)[:n]
 
 
 _RUN_OWNS = ("readings", "params", "candidates")  # diagnose arguments run() sets itself
@@ -375,25 +417,22 @@ def run(
     total = Tally()
     modes: dict[str, Tally] = {}
     bar = Progress(n_trials, "trials", progress)
-    for start, n, trials in _chunks(model, sampler, n_trials, seed, chunk_size):
-        if start == 0:
-            bar.note(_COMPILING)
-        with notices.quiet():  # the bar says it
-            diag = diagnose(
-                model,
-                trials.readings,
-                params=trials.params,
-                candidates=candidates,
-                **diagnose_kwargs,
-            )
-        diag = jax.tree.map(lambda a, n=n: a[:n], diag)
-        faulty = np.asarray(trials.faulty, dtype=bool)[:n]
+    bar.note(_COMPILING)  # the first chunk compiles
+    for _, diag, faulty in diagnosed_chunks(
+        model,
+        sampler,
+        n_trials,
+        seed=seed,
+        chunk_size=chunk_size,
+        candidates=candidates,
+        **diagnose_kwargs,
+    ):
         total = total.merge(tally(diag, faulty, masks))
         if by_fault:
             for name, rows in _fault_modes(model, faulty).items():
                 part = tally(jax.tree.map(lambda a, rows=rows: a[rows], diag), faulty[rows], masks)
                 modes[name] = modes.get(name, Tally()).merge(part)
-        bar.update(n)
+        bar.update(faulty.shape[0])
     return {"all": total, **modes} if by_fault else total
 
 

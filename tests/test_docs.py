@@ -31,6 +31,7 @@ MODULES = [
     "low_level",
     "low_level_stage",
     "hierarchy",
+    "studies",
 ] + [name for name in ("modes",) if (PACKAGE / name).is_dir() or (PACKAGE / f"{name}.py").exists()]
 
 

@@ -244,13 +244,13 @@ def test_spacecraft_noise_free_faults_reach_the_linear_limit():
     from scs_jax.apps.spacecraft import faults as F
     from scs_jax.apps.spacecraft.model import reading_columns, spacecraft_model
     from scs_jax.apps.spacecraft.simulator import simulate
-    from scs_jax.apps.spacecraft.study_detection import _fault_cases, _noise_free_params
+    from scs_jax.studies.noise_free import _fault_cases, noise_free_params
 
-    params = _noise_free_params(1e-6)
+    params = noise_free_params(1e-6)
     cases = _fault_cases()
     faults = F.concat(*(c[2] for c in cases))
     sim = simulate(
-        _noise_free_params(1e-12),
+        noise_free_params(1e-12),
         jax.random.PRNGKey(0),
         faults.n_trials,
         faults,

@@ -28,7 +28,7 @@ from scs_jax.apps.spacecraft import faults as F
 from scs_jax.apps.spacecraft.model import reading_columns, spacecraft_model
 from scs_jax.apps.spacecraft.params import SpacecraftParams, force_directions
 from scs_jax.apps.spacecraft.simulator import simulate
-from scs_jax.apps.spacecraft.study_detection import _noise_free_params
+from scs_jax.studies.noise_free import noise_free_params
 
 fdt = pytest.importorskip("faultdiagnosistoolbox")
 
@@ -39,7 +39,7 @@ PARALLEL_YZ = ((4, 7, 9, 10), (5, 6, 8, 11))
 @pytest.fixture(scope="module")
 def nominal_readings():
     sim = simulate(
-        _noise_free_params(1e-12), jax.random.PRNGKey(0), 1, F.no_fault(1), dtype=jnp.float64
+        noise_free_params(1e-12), jax.random.PRNGKey(0), 1, F.no_fault(1), dtype=jnp.float64
     )
     return np.asarray(sim.readings)[0]
 

@@ -14,12 +14,14 @@ import pytest
 
 from scs_jax import cli
 from scs_jax.apps.spacecraft import faults as F
-from scs_jax.apps.spacecraft import study_detection as sd
 from scs_jax.apps.spacecraft.model import spacecraft_model
 from scs_jax.apps.spacecraft.params import SpacecraftParams, force_directions
 from scs_jax.apps.spacecraft.simulator import simulate
-from scs_jax.apps.spacecraft.study_isolation import FIG22_BIAS, accel_node_sigmas, fig22
 from scs_jax.engine import diagnose
+from scs_jax.studies import fig20 as fig20_study
+from scs_jax.studies import sigma_cmd as sd
+from scs_jax.studies.accel import FIG22_BIAS, accel_node_sigmas
+from scs_jax.studies.roc import fig22
 
 HAS_MPL = importlib.util.find_spec("matplotlib") is not None
 # fig20(quick=True, cmd_sds=(0.0,)) and fig22(quick=True, pfas=(0.007,)) before the two
@@ -42,7 +44,7 @@ def sweep(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def f20():
-    return sd.fig20(None, quick=True, cmd_sds=(0.0,))[0]
+    return fig20_study.fig20(None, quick=True, cmd_sds=(0.0,))[0]
 
 
 def _trials(n: int = 200) -> F.Faults:
@@ -131,7 +133,7 @@ def test_slope_se_by_hand():
     p1, p2 = 10.5 / 1001, 20.5 / 1001
     # OLS weights ±1 / (x2 − x1) = ±1000
     want = np.sqrt(1000**2 * (p1 * (1 - p1) + p2 * (1 - p2)) / 1000)
-    assert sd._slope_se(pts) == pytest.approx(want, rel=1e-12)
+    assert fig20_study._slope_se(pts) == pytest.approx(want, rel=1e-12)
 
 
 def test_quick_sweep_writes_its_outputs(sweep):
@@ -153,7 +155,7 @@ def test_quick_sweep_writes_its_outputs(sweep):
         assert f["slope_ci"] == pytest.approx(
             [f["slope"] - 1.96 * f["slope_se"], f["slope"] + 1.96 * f["slope_se"]]
         )
-        assert len(f["points"]) == len(sd.FIG20_PFAS)
+        assert len(f["points"]) == len(fig20_study.FIG20_PFAS)
         assert all(p["trials"] == 500 for p in f["points"])
         sp = row["system_pfa"]
         assert sp["node_pfa"] == 0.007 and sp["ci"][0] <= sp["value"] <= sp["ci"][1]
@@ -216,7 +218,9 @@ def test_sweep_resumes_from_its_partial_file(sweep, tmp_path, monkeypatch):
 
 
 def test_fig20_defaults_equal_explicit_zeros_and_model_sigma_alone(sweep, f20):
-    explicit, text = sd.fig20(None, quick=True, cmd_sds=(0.0,), sigma_cmd_model=0, sigma_cmd_sim=0)
+    explicit, text = fig20_study.fig20(
+        None, quick=True, cmd_sds=(0.0,), sigma_cmd_model=0, sigma_cmd_sim=0
+    )
     assert f20["sigma_cmd_model"] == f20["sigma_cmd_sim"] == f20["cmd_sd"] == 0.0
     assert f20["prediction"]["valid"]
     for key in ("slope", "intercept", "r2", "slope_se"):
@@ -225,7 +229,7 @@ def test_fig20_defaults_equal_explicit_zeros_and_model_sigma_alone(sweep, f20):
     assert strip(explicit["points"]) == strip(f20["points"])
     assert explicit["sensitivity"] == f20["sensitivity"]
     # the model's σ alone: the sweep's row, on the same trials
-    alone, text = sd.fig20(None, quick=True, cmd_sds=(0.0,), sigma_cmd_model=0.06)
+    alone, text = fig20_study.fig20(None, quick=True, cmd_sds=(0.0,), sigma_cmd_model=0.06)
     assert not alone["prediction"]["valid"]
     assert alone["slope"] == sweep[1]["rows"][1]["fig20"]["slope"]
     assert alone["sensitivity"][0]["slope"] == f20["slope"]  # the matched series stays

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scs_jax import single_node as sn
+from scs_jax.studies import fig11
+from scs_jax.studies import single_node as sn
 
 ROOT = Path(__file__).resolve().parents[1]
 Z = 4.0  # Monte Carlo tolerances are Z binomial standard errors (fixed keys: deterministic)
@@ -159,5 +160,5 @@ def test_benchmark_quick_writes_outputs(tmp_path, capsys):
 
 
 def test_demo_returns_table():
-    text = sn.demo(quick=True)
+    text = fig11.demo(quick=True)
     assert "sd-ratio" in text and "variance-ratio" in text and "retention" in text

@@ -16,19 +16,12 @@ from scs_jax.apps.spacecraft import faults as F
 from scs_jax.apps.spacecraft.model import spacecraft_model
 from scs_jax.apps.spacecraft.params import SpacecraftParams
 from scs_jax.apps.spacecraft.scenarios import sampler
-from scs_jax.apps.spacecraft.study_detection import (
-    FIG20_PFAS,
-    FIG21_CHUNK,
-    _point_seed,
-    fig20,
-    fig21,
-    nested_pair_pfa,
-    noise_free,
-    noise_free_markdown,
-    predicted_system_pfa,
-    stuck_off_expected_extra,
-)
 from scs_jax.montecarlo import run
+from scs_jax.studies._common import point_seed
+from scs_jax.studies.fig20 import FIG20_PFAS, fig20
+from scs_jax.studies.fig21 import FIG21_CHUNK, fig21, stuck_off_expected_extra
+from scs_jax.studies.noise_free import noise_free, noise_free_markdown
+from scs_jax.studies.system_pfa import nested_pair_pfa, predicted_system_pfa
 
 ROOT = Path(__file__).parents[1]
 FIG20_TRIALS = 2000  # per point: slope standard error ≈ 0.57 (binomial, 11 points)
@@ -135,7 +128,7 @@ def test_fig21_counts_equal_the_monte_carlo_harness(f21):
         model,
         sample,
         report["trials"],
-        seed=_point_seed(0, 0),
+        seed=point_seed(0, 0),
         chunk_size=FIG21_CHUNK,
         pfa=report["pfa"],
     )

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from scs_jax.apps.spacecraft import study_isolation as si
 from scs_jax.apps.spacecraft.params import LN200_ACCEL_SD, SpacecraftParams
+from scs_jax.studies import accel, fig27, roc
 
 ROOT = Path(__file__).parents[1]
 TRIALS = 50
@@ -30,14 +30,14 @@ SUPERSTRUCTURE = {
 @pytest.fixture(scope="module")
 def fig22_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("fig22")
-    report, text = si.fig22(out, quick=True, trials=TRIALS, pfas=(1e-3, 0.03), diagnostic_pfa=0.03)
+    report, text = roc.fig22(out, quick=True, trials=TRIALS, pfas=(1e-3, 0.03), diagnostic_pfa=0.03)
     return out, report, text
 
 
 @pytest.fixture(scope="module")
 def fig27_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("fig27")
-    report, text = si.fig27(out, quick=True, trials=TRIALS, ratios=(8.0,))
+    report, text = fig27.fig27(out, quick=True, trials=TRIALS, ratios=(8.0,))
     return out, report, text
 
 
@@ -78,21 +78,21 @@ def test_fig22_mimu_fault_detected_and_accelerometer_suspected(fig22_run):
 
 def test_accel_node_sigmas_and_lambda_by_hand():
     p = SpacecraftParams()
-    sig = si.accel_node_sigmas(p)
+    sig = accel.accel_node_sigmas(p)
     f_sd = math.sqrt(3 * 10.0**2 + 1.0**2) / 10_000  # thrusters 1–3 on x, env 1 N
     np.testing.assert_allclose(sig, [0.00212, f_sd, 2.4], rtol=1e-12)
-    lam = si._expected(p, 9 * 0.00212, 0.01, True)["lambda"]
+    lam = accel._expected(p, 9 * 0.00212, 0.01, True)["lambda"]
     w = 1 / sig**2
     assert lam == pytest.approx((9 * 0.00212) ** 2 * w[0] * (1 - w[0] / w.sum()), rel=1e-9)
-    red = si.accel_node_sigmas(p.replace(redundant_accel=True), gps_to_accel=False)
+    red = accel.accel_node_sigmas(p.replace(redundant_accel=True), gps_to_accel=False)
     np.testing.assert_allclose(red, [0.00212, 0.00693, f_sd], rtol=1e-12)
-    assert si.accel_node_sigmas(p.replace(accel_sd=LN200_ACCEL_SD))[0] == LN200_ACCEL_SD
+    assert accel.accel_node_sigmas(p.replace(accel_sd=LN200_ACCEL_SD))[0] == LN200_ACCEL_SD
 
 
 def test_gps_to_accel_false_leaves_three_values_at_the_accel_nodes():
     p = SpacecraftParams(redundant_accel=True)
-    built = si.accel_study_model(p)
-    thesis = si.accel_study_model(p, gps_to_accel=False)
+    built = accel.accel_study_model(p)
+    thesis = accel.accel_study_model(p, gps_to_accel=False)
     for node in ("ax", "ay", "az"):
         assert len(built.slots[built.node_index(node)]) == 4
         assert len(thesis.slots[thesis.node_index(node)]) == 3  # 2 sensors + forward (§4.4.4)
@@ -101,7 +101,7 @@ def test_gps_to_accel_false_leaves_three_values_at_the_accel_nodes():
 
 
 def test_fig24_env_ratios(tmp_path):
-    report, _ = si.fig24(tmp_path, quick=True, trials=TRIALS, pfas=(0.03,))
+    report, _ = roc.fig24(tmp_path, quick=True, trials=TRIALS, pfas=(0.03,))
     assert {"thesis", "f_env_100", "f_env_10", "points"} <= set(report)
     assert report["f_env_100"]["env_force_sd"] == pytest.approx(2.16)
     assert report["f_env_10"]["env_force_sd"] == pytest.approx(21.6)
@@ -114,7 +114,7 @@ def test_fig27_ft_thresholds_and_keys(fig27_run):
     on_disk = json.loads((out / "fig27.json").read_text())
     assert {"thesis", "scs", "ft", "ft_thresholds", "points"} <= set(on_disk)
     (t,) = on_disk["ft_thresholds"].values()
-    bias = 8 * si.BIAS_UNIT
+    bias = 8 * accel.BIAS_UNIT
     assert math.isfinite(t) and 0 < t < 3 * bias
     assert set(on_disk["ft_thresholds"]) == {"ax"}
     # SPEC §10.3: exact commands, simulated and modelled, by default
@@ -137,7 +137,7 @@ def test_pfa_for_system_rate_recovers_independent_nodes():
     n, k = 40_000, 6
     dof = np.tile(np.array([1, 1, 2, 2, 3, 1]), (n, 1))
     stat = rng.chisquare(dof)
-    p = si.pfa_for_system_rate(stat, dof, 0.05)
+    p = fig27.pfa_for_system_rate(stat, dof, 0.05)
     assert p == pytest.approx(1 - 0.95 ** (1 / k), rel=0.08)
     rejects = (stat > chi2.isf(p, dof)).any(axis=1).mean()
     assert rejects == pytest.approx(0.05, abs=0.002)
@@ -154,7 +154,9 @@ def _bench(name):
 
 @pytest.mark.parametrize("name", ["fig22", "fig24", "fig27"])
 def test_benchmark_wrappers_pass_their_arguments(name, monkeypatch, capsys, tmp_path):
-    import scs_jax.apps.spacecraft.study_isolation as study
+    import importlib
+
+    study = importlib.import_module(f"scs_jax.studies.{'fig27' if name == 'fig27' else 'roc'}")
 
     mod = _bench(name)
     seen = {}

@@ -16,7 +16,7 @@ from jax import Array
 from ..consistency import AbstractConsistencyTest, ChiSquare
 from ..engine import detect, resolve_mode
 from ..model import CompiledModel
-from ..montecarlo import Trials, _chunks, _count, _seed
+from ..montecarlo import Trials, _count, _seed, chunks
 
 
 class TrialStats(eqx.Module):
@@ -98,7 +98,7 @@ def _sample_chunks(model, sampler, n_trials, seed, chunk_size, fn):
     """`fn(trials, n)` over fixed-shape chunks of sampled, checked trials (the last one
     padded); `seed` and `chunk_size` are checked before the first sample."""
     seed, chunk_size = _seed(seed), _count("chunk_size", chunk_size, 1)
-    for start, n, trials in _chunks(model, sampler, n_trials, seed, chunk_size):
+    for start, n, trials in chunks(model, sampler, n_trials, seed=seed, chunk_size=chunk_size):
         yield start, n, fn(trials, n)
 
 

@@ -16,7 +16,7 @@ from jax import Array
 from ..consistency import AbstractConsistencyTest
 from ..engine import detect, diagnose
 from ..model import CompiledModel
-from ..montecarlo import Tally, Trials, metrics, tally
+from ..montecarlo import Tally, Trials, fom_interval, metrics, tally
 from ..suspensions import candidate_masks
 from ._data import _costs, _sample_chunks, _weights
 
@@ -63,9 +63,7 @@ def _weighted(pfa: list, pmd_modes: list, w: np.ndarray, c1: float, c2: float):
     v = float(np.dot(w, [p[0] for p in pmd_modes]))
     half = math.sqrt(sum((wk * (p[2] - p[1]) / 2) ** 2 for wk, p in zip(w, pmd_modes, strict=True)))
     pmd = [v, max(v - half, 0.0), min(v + half, 1.0)]
-    f = 1 - (c1 * pfa[0] + c2 * pmd[0]) / (c1 + c2)
-    half = math.hypot(c1 * (pfa[2] - pfa[1]) / 2, c2 * (pmd[2] - pmd[1]) / 2) / (c1 + c2)
-    return pmd, [f, f - half, f + half]
+    return pmd, fom_interval(pfa, pmd, c1, c2)
 
 
 def evaluate(
