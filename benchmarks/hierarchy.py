@@ -27,7 +27,8 @@ count on its detected trials). Rates carry 95 % Clopper-Pearson intervals
 (`scipy.stats.binomtest(...).proportion_ci()`). Speed: diagnoses/s of each method over
 the whole batch (every class at once, one batch shape), best of 3 timed passes after a
 first, compiling pass, taken in turn; compile s = first − best. The persistent
-compilation cache is left off, so compile times are real. Readings float32.
+compilation cache is left off (`SCS_JAX_CACHE=0` unless the caller sets it), so compile
+times are real. Readings float32.
 
 Writes hierarchy.json and (with matplotlib) hierarchy.png into DIR (default
 results/hierarchy), and prints a table.
@@ -37,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -269,6 +271,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--pfa", type=float, default=0.01)
     ap.add_argument("--out", type=Path, default=Path("results/hierarchy"))
     args = ap.parse_args(argv)
+    os.environ.setdefault("SCS_JAX_CACHE", "0")  # compile times measured, not loaded
     trials = args.trials or (QUICK_TRIALS if args.quick else DEFAULT_TRIALS)
     res = study(trials, args.seed, args.pfa)
     args.out.mkdir(parents=True, exist_ok=True)

@@ -28,26 +28,27 @@ candidate count on the trials its SCS detected (the low-level checks cost one WL
 leave-one-out fits per set, not counted). Nominal trials use keys of
 `seed`, faulty ones keys of seed + 1 (the same noise at every ratio). Readings float32.
 
-What it shows (--quick, 500 + 500 trials, P(FA) 0.01): a duplex cannot isolate, so the
-biased fused value (0.91 of the bias, the MIMU's weight) still reaches SCS, which then
-detects on almost every trial the set rejected: no candidates are saved beyond the
-smaller model (46 against 49). The set's test is local, so a false alarm elsewhere no
-longer hides accel_x (correct isolation 0.95 against 0.85 at ratio 10), but the reduced
-node ax has one dof fewer (the fused value against the dynamics), so SCS cannot tell the
-accelerometers from the x thrust chain: about 8 suspects against 3 to 5. The set tests
-add false alarms (system rate 0.19 against 0.17, overlapping intervals). The thesis's
-saving needs ≥ 3 sensors per set, where the low level isolates and SCS sees a
-consistent value.
+What it shows (default run, 2000 + 2000 trials per ratio, P(FA) 0.01;
+docs/results_hierarchy.md): a duplex cannot isolate, so the biased fused value (0.91 of
+the bias, the MIMU's weight) still reaches SCS, which from ratio 8 on detects on every
+trial the set rejected: no candidates are saved beyond the smaller model (46 against 49). The
+set's test is local, so a false alarm elsewhere no longer hides accel_x (correct
+isolation 0.943 against 0.849 at ratio 10), but the reduced node ax has one dof fewer
+(the fused value against the dynamics), so SCS cannot tell the accelerometers from the
+x thrust chain: about 8 suspects against 3 to 6. The set tests add false alarms (system
+rate 0.184 against 0.159). The thesis's saving needs ≥ 3 sensors per set, where the low
+level isolates and SCS sees a consistent value.
 
 Writes low_level.json and (with matplotlib) low_level.png into DIR (default
 results/low_level) and prints a summary table. The persistent compilation cache is left
-off, so the compile times are real.
+off (`SCS_JAX_CACHE=0` unless the caller sets it), so the compile times are real.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -288,6 +289,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--pfa", type=float, default=0.01, help="P(FA) per node and per set")
     parser.add_argument("--out", default="results/low_level", help="output folder")
     args = parser.parse_args(argv)
+    os.environ.setdefault("SCS_JAX_CACHE", "0")  # compile times measured, not loaded
     if args.trials is not None and args.trials < 1:
         parser.error(f"--trials must be >= 1; got {args.trials}")
     if not 0 < args.pfa < 1:
