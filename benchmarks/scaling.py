@@ -244,6 +244,8 @@ def measure(model, readings, candidates, *, max_units: int, vmap_batch: int, pla
 
 
 def main(argv=None):
+    from scs_jax.studies.report import write_json
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default=None, help="directory for scaling.jsonl / .json / .png")
@@ -358,7 +360,7 @@ def main(argv=None):
     text = json.dumps(summary, indent=1)
     print(text)
     if out is not None:
-        (out / "scaling.json").write_text(text)
+        write_json(summary, out / "scaling.json", indent=1)
         _plot(rows, out / "scaling.png")
     return summary
 

@@ -24,7 +24,6 @@ import platform
 import resource
 import sys
 import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -143,6 +142,8 @@ def _change(name, before_label, before, after_label, after, n, n_before=None):
 
 
 def main(argv=None) -> dict:
+    from scs_jax.studies.report import write_json
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes for CI")
     ap.add_argument("--repeat", type=int, default=3)
@@ -169,8 +170,7 @@ def main(argv=None) -> dict:
         out = {"machine": _machine(), "modes": modes, "peak_rss_mb": _peak_rss_mb()}
         print(json.dumps(out, indent=1))
         if args.out:
-            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.out).write_text(json.dumps(out, indent=1))
+            write_json(out, args.out, indent=1)
         return out
     batches = [1, 100, 1000] if args.quick else [1, 100, 1000, 10_000, 100_000]
     ref_trials = args.ref_trials or (5 if args.quick else 20)
@@ -336,8 +336,7 @@ def main(argv=None) -> dict:
     text = json.dumps(out, indent=1)
     print(text)
     if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(text)
+        write_json(out, args.out, indent=1)
     return out
 
 

@@ -279,6 +279,8 @@ def _plot(res: dict, path: Path) -> None:
 
 
 def main(argv=None) -> int:
+    from scs_jax.studies.report import write_json
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer trajectories (a few minutes)")
     ap.add_argument("--out", default="results/time_series")
@@ -304,12 +306,12 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         res[name] = run()
         res[name]["section_s"] = time.perf_counter() - t0
-        path.write_text(json.dumps(res, indent=1))
+        write_json(res, path, indent=1)
         print(f"{name}: done in {res[name]['section_s']:.0f} s", file=sys.stderr)
     res["steps_per_s"] = res["speed"]["steps_per_s"]
     res["false_alarm_rate_per_step"] = res["windows"]["false_alarm_rate_per_step"]
     res["false_alarm_rate_windowed"] = res["windows"]["false_alarm_rate_windowed"]
-    path.write_text(json.dumps(res, indent=1))
+    write_json(res, path, indent=1)
     _plot(res, out / "time_series.png")
     s = res["speed"]
     print(

@@ -29,7 +29,6 @@ tuning.png to DIR (default results/).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -55,6 +54,7 @@ from scs_jax.apps.spacecraft import (
 )
 from scs_jax.apps.spacecraft.model import spacecraft_model
 from scs_jax.consistency import ChiSquare, FixedThreshold
+from scs_jax.studies.report import write_json
 
 CHUNK = 8192
 FULL = {"nominal": 40960, "per_mode": 8192, "steps": 200, "unmodeled": 8192}
@@ -426,7 +426,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     report = run(args.quick, args.seed, args.nominal, args.per_mode, args.steps, args.bound)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "tuning.json").write_text(json.dumps(report, indent=1, default=float))
+    write_json(report, out / "tuning.json", indent=1)
     try:
         plot(report, out / "tuning.png")
     except ImportError:

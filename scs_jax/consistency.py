@@ -26,16 +26,9 @@ import numpy as np
 from jax import Array
 
 from .parity import node_wls
-from .stats import chi2_threshold
+from .stats import _concrete, chi2_threshold
 
 __all__ = ["AbstractConsistencyTest", "ChiSquare", "FixedThreshold", "Percent"]
-
-
-def _concrete(x) -> np.ndarray | None:
-    try:
-        return np.asarray(x)
-    except Exception:  # a tracer: validated by whoever made it concrete
-        return None
 
 
 class AbstractConsistencyTest(eqx.Module):

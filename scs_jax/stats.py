@@ -39,9 +39,15 @@ _LOG_TINY = -1e4  # stands in for log 0 where a tangent must stay finite
 # ---------------------------------------------------------------------------- validation
 
 
+def _traced(x) -> bool:
+    """Whether `x` is a JAX tracer (inside jit / grad / vmap): the one tracer check of
+    the package's validation (its value cannot be checked there)."""
+    return isinstance(x, jax.core.Tracer)
+
+
 def _concrete(x) -> np.ndarray | None:
     """`x` as a NumPy array, or None when it is traced (then it cannot be checked)."""
-    return None if isinstance(x, jax.core.Tracer) else np.asarray(x)
+    return None if _traced(x) else np.asarray(x)
 
 
 def _check(name: str, x, ok, expected: str) -> None:

@@ -8,7 +8,6 @@ from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -17,6 +16,7 @@ from ..consistency import AbstractConsistencyTest, ChiSquare
 from ..engine import detect, resolve_mode
 from ..model import CompiledModel
 from ..montecarlo import Trials, _count, _seed, chunks
+from ..stats import _concrete
 
 
 class TrialStats(eqx.Module):
@@ -88,10 +88,6 @@ class TuneResult(NamedTuple):
     tested: np.ndarray
     history: dict[str, np.ndarray]
     seconds: float
-
-
-def _concrete(x) -> np.ndarray | None:
-    return None if isinstance(x, jax.core.Tracer) else np.asarray(x)
 
 
 def _sample_chunks(model, sampler, n_trials, seed, chunk_size, fn):

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from ..stats import _traced
 from ._data import TrialStats, _costs, _weights
 from ._thresholds import AbstractThresholds, PfaLogits
 
@@ -143,10 +144,10 @@ def rates(
     """
     param = PfaLogits() if param is None else param
     w = jnp.asarray(_weights(weights, stats), jnp.result_type(theta))
-    if tau is not None and not isinstance(tau, jax.core.Tracer) and not tau > 0:
+    if tau is not None and not _traced(tau) and not tau > 0:
         raise ValueError(f"tau must be > 0 (or None for hard thresholds); got {tau!r}.")
     c1, c2 = _costs(c1, c2)
-    if isinstance(theta, jax.core.Tracer):
+    if _traced(theta):
         return _rates(param, theta, stats, w, tau, c1, c2)
     tau_ = None if tau is None else jnp.asarray(tau, jnp.result_type(theta))
     return _rates_jit(param, jnp.asarray(theta), stats, w, tau_, c1, c2)

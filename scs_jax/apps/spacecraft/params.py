@@ -24,10 +24,11 @@ from collections.abc import Callable
 from typing import Any
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
+
+from ...stats import _traced
 
 __all__ = [
     "AXES",
@@ -113,16 +114,12 @@ TABLE1_DIRECTIONS = (
 _UNIT_TOL = 1e-3  # accepts Table 1 exactly as printed (|(0, .707, .707)| = 0.99985)
 
 
-def _is_tracer(x: Any) -> bool:
-    return isinstance(x, jax.core.Tracer)
-
-
 def _scalar(name: str, *, lower: float, strict: bool = False) -> Callable[[Any], Any]:
     """Converter: a finite float ≥ `lower` (> when `strict`); tracers pass unchecked."""
     bound = f"> {lower}" if strict else f">= {lower}"
 
     def convert(x: Any) -> Any:
-        if _is_tracer(x):
+        if _traced(x):
             return x
         if isinstance(x, bool) or np.ndim(x) != 0:
             raise ValueError(f"SpacecraftParams.{name} must be a number {bound}; got {x!r}.")
@@ -143,7 +140,7 @@ def _array(name: str, shape: tuple[int, ...], *, unit_rows: bool = False) -> Cal
     """Converter: a finite float64 numpy array of `shape`; rows of norm 1 if `unit_rows`."""
 
     def convert(x: Any) -> Any:
-        if _is_tracer(x):
+        if _traced(x):
             return x
         try:
             a = np.array(x, dtype=np.float64)
