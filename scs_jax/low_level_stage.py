@@ -57,6 +57,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from ._rows import suspect_names
 from .engine import Diagnosis, diagnose
 from .low_level import LowLevel, _check_scalar_pfa, redundant_check
 from .model import CompiledModel, Model, Sensor
@@ -87,11 +88,7 @@ class StagedDiagnosis(eqx.Module):
 
     def suspect_names(self, trial: int) -> list[str]:
         """Names of the suspects of one trial (IndexError outside the batch)."""
-        n = self.suspects.shape[0]
-        if not isinstance(trial, int | np.integer) or not -n <= trial < n:
-            raise IndexError(f"trial {trial!r} is outside this batch of {n} trials.")
-        row = np.asarray(self.suspects[int(trial)])
-        return [c for c, s in zip(self.candidate_names, row, strict=True) if s]
+        return suspect_names(self.suspects, self.candidate_names, trial)
 
 
 def _fused_sigma(sigma: np.ndarray) -> float:

@@ -104,6 +104,9 @@ def test_hierarchy_impeller_fault_descends_to_the_impeller(h):
         assert d.suspect_names(t) == ["pump/impeller"]
     assert d.path_names[:5] == ("pump", "pipe", "power_sensor", "flow_sensor", "out_sensor")
     assert np.all(d.detected) and np.all(d.isolated)
+    assert d.suspect_names(-2) == d.suspect_names(0)
+    with pytest.raises(IndexError, match=r"trial 2 is outside this batch of 2 trials"):
+        d.suspect_names(2)
 
 
 def test_hierarchy_equals_flat_model_on_monte_carlo_fault_classes(h, flat):

@@ -172,6 +172,9 @@ def test_low_level_stage_missing_sensor_is_never_suspect(stage):
     assert not np.any(staged.suspects[:, staged.candidate_names.index("yb")])
     assert bool(np.all(staged.suspects[:, staged.candidate_names.index("ya")]))
     np.testing.assert_allclose(np.asarray(staged.scs_sigma[:, 1]), SIG["ya"], rtol=1e-12)
+    assert staged.suspect_names(-16) == staged.suspect_names(0)
+    with pytest.raises(IndexError, match=r"trial 16 is outside this batch of 16 trials"):
+        staged.suspect_names(16)
 
 
 def test_low_level_stage_second_call_does_not_recompile(stage):

@@ -11,6 +11,7 @@ import jax
 import numpy as np
 from jax import Array
 
+from .._rows import suspect_names
 from ..engine import Diagnosis, diagnose
 from ..modes import OnePass
 from ._declare import CompiledHierarchy
@@ -44,11 +45,7 @@ class HierarchicalDiagnosis(eqx.Module):
 
     def suspect_names(self, trial: int) -> list[str]:
         """Path names of the suspects of one trial (IndexError outside the batch)."""
-        n = self.suspects.shape[0]
-        if not isinstance(trial, int | np.integer) or not -n <= trial < n:
-            raise IndexError(f"trial {trial!r} is outside this batch of {n} trials.")
-        row = np.asarray(self.suspects[int(trial)])
-        return [p for p, s in zip(self.path_names, row, strict=True) if s]
+        return suspect_names(self.suspects, self.path_names, trial)
 
 
 def _split(value, h: CompiledHierarchy) -> list:
