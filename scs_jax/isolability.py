@@ -187,6 +187,9 @@ def isolability(
             standard deviations (1e-3 of its value where exact) while every σ and √q is
             scaled by NOISE, so the fault dwarfs the noise on every path.
         params: nominal per-trial fields {component: {field: value}} (no batch axis).
+        mode: "global" (default; as `GlobalParity(relinearize=True)`: every suspension
+            solved by its own Gauss–Newton, so nonlinear models reach their linear
+            limit), "one_pass", or a mode object (used as given).
     """
     z = np.asarray(readings, dtype=float)
     if z.shape != (model.n_sensors,):
@@ -225,7 +228,12 @@ def isolability(
 
 def _diagnose(model, trials, bias, mode, candidates):
     from .engine import diagnose
+    from .modes import GlobalParity
 
+    if isinstance(mode, str) and mode == "global":
+        # Each suspension re-linearized: at vanishing noise a nonlinear model's first-order
+        # solve leaves the fault's second-order residual, which then rejects everything.
+        mode = GlobalParity(relinearize=True)
     with jax.enable_x64(True):
         p = {c: {"bias": jnp.asarray(b)} for c, b in bias.items()}
         return diagnose(

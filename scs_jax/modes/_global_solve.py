@@ -102,10 +102,11 @@ def _fit_general(J, r, s, mag, x, eps) -> _Fit:
     return _Fit(u, bw, jnp.sum(pos).astype(jnp.int32), conflict, x_hat, resid)
 
 
-def _general(model, sys, z, params, iterations, eps, rows):
+def _general(model, sys, z, params, iterations, eps, rows, relinearize=0):
     """Gauss–Newton to the unsuspended fit; under each mask of `rows` [n_masks, k] the
     fit again at that linearization with the mask's rows removed (masks as row weights:
-    exact whatever the exact rows, missing readings and exact-only redundancies)."""
+    exact whatever the exact rows, missing readings and exact-only redundancies), after
+    `relinearize` Gauss–Newton steps of its own from the unsuspended fit (0: none)."""
     m = with_params(model, params)
     x = _initial(m, sys, z)
     for step in range(iterations + 1):
@@ -119,7 +120,13 @@ def _general(model, sys, z, params, iterations, eps, rows):
 
     def under(removed):
         off = jnp.zeros((r.shape[0] + 1,), bool).at[removed].set(True)[:-1]
-        return _fit_general(J, jnp.where(off, jnp.nan, r), s, mag, x, eps)
+        xk, rk, sk, mk, Jk = x, r, s, mag, J
+        for _ in range(relinearize):
+            step = _fit_general(Jk, jnp.where(off, jnp.nan, rk), sk, mk, xk, eps)
+            xk = jnp.where(jnp.isfinite(step.x), step.x, xk)
+            rk, sk, mk = _rows(m, sys, xk, z)
+            Jk = _jacobian(m, sys, xk, z)
+        return _fit_general(Jk, jnp.where(off, jnp.nan, rk), sk, mk, xk, eps)
 
     return fit, jax.vmap(under)(rows)
 
@@ -324,12 +331,12 @@ def _outputs(fit: _Fit, masked: _Fit | None, table):
 
 
 @eqx.filter_jit
-def _general_kernel(model, iterations, eps, readings, params, rows, table):
+def _general_kernel(model, iterations, relinearize, eps, readings, params, rows, table):
     model, params = cast(model, readings.dtype), cast(params, readings.dtype)
     sys = _system(model)
 
     def trial(z, p):
-        return _outputs(*_general(model, sys, z, p, iterations, eps, rows), table)
+        return _outputs(*_general(model, sys, z, p, iterations, eps, rows, relinearize), table)
 
     return jax.vmap(trial)(readings, params)
 

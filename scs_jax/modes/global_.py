@@ -85,11 +85,19 @@ class GlobalParity(AbstractMode):
         deletion formula (rank-k downdates); other trials per trial. "per_trial": every
         trial its own factorization and every suspension its own solve (masks as row
         weights): the general path, for cross-checks and timing.
+    relinearize: False (default): every suspension is solved at the unsuspended
+        linearization (first order on a nonlinear model; a fault's own second-order
+        residual stays in the suspended fit). True: each suspension runs its own
+        `iterations` Gauss–Newton steps from there (exact at any fault size; costs
+        `iterations` Jacobians per candidate and trial). Linear models: no difference.
+        `scs.isolability(mode="global")` uses True: at vanishing noise the first-order
+        residual of a fault would reject every suspension of a nonlinear model.
     """
 
     iterations: int = eqx.field(static=True, default=4)
     chunk: int = eqx.field(static=True, default=4096)
     solver: str = eqx.field(static=True, default="auto")
+    relinearize: bool = eqx.field(static=True, default=False)
     name: ClassVar[str] = "global"
 
     def __check_init__(self):
@@ -100,6 +108,10 @@ class GlobalParity(AbstractMode):
         if self.solver not in ("auto", "per_trial"):
             raise ValueError(
                 f"GlobalParity: solver must be 'auto' or 'per_trial'; got {self.solver!r}."
+            )
+        if not isinstance(self.relinearize, bool):
+            raise ValueError(
+                f"GlobalParity: relinearize must be True or False; got {self.relinearize!r}."
             )
         if not isinstance(self.chunk, int) or self.chunk < 1:
             raise ValueError(f"GlobalParity: chunk must be an int >= 1; got {self.chunk!r}.")
@@ -168,10 +180,11 @@ class GlobalParity(AbstractMode):
         if todo.size:
             # A linear model converges in one Gauss–Newton step.
             its = self.iterations if not fast else 1
+            relin = self.iterations if self.relinearize and rows is not None else 0
             self._blocks(
                 _general_kernel,
                 np.sort(todo),
-                (model, its, eps),
+                (model, its, relin, eps),
                 readings,
                 params,
                 rows,
@@ -303,7 +316,9 @@ class GlobalParity(AbstractMode):
 
     def isolate(self, model, readings, params, masks, test, table, *, chunk, place, carry=None):
         # chunk is a static field: a new mode object, not tree_at (which sets leaves)
-        mode = self if chunk is None else GlobalParity(self.iterations, int(chunk), self.solver)
+        mode = self
+        if chunk is not None:
+            mode = GlobalParity(self.iterations, int(chunk), self.solver, self.relinearize)
         out, _ = mode._run(model, readings, params, masks, table, place, carry)
         return out["consistent"]
 
