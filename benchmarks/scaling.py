@@ -150,15 +150,10 @@ def _spacecraft_readings(k: int, batch: int) -> np.ndarray:
 
 
 def _best(fn, repeat=2):
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn())
-    first = time.perf_counter() - t0
-    runs = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        runs.append(time.perf_counter() - t0)
-    return max(first - min(runs), 0.0), min(runs)
+    """(compile_s, run_s): `scs_jax.timing.time_call`."""
+    from scs_jax.timing import time_call
+
+    return time_call(fn, repeat)
 
 
 def measure_families(model, readings, candidates, *, plan_batch: int, rebuild=None):

@@ -95,17 +95,10 @@ def _modes(n: int, pfa: float, repeat: int) -> dict:
 
 
 def _time(fn, repeat: int) -> tuple[float, float]:
-    """(compile_s, run_s): first call minus the best of `repeat` later calls, and that best."""
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn())
-    first = time.perf_counter() - t0
-    runs = []
-    for _ in range(max(repeat, 1)):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        runs.append(time.perf_counter() - t0)
-    best = min(runs)
-    return max(first - best, 0.0), best
+    """(compile_s, run_s): `scs_jax.timing.time_call`."""
+    from scs_jax.timing import time_call
+
+    return time_call(fn, repeat)
 
 
 def _peak_rss_mb() -> float:
@@ -251,19 +244,8 @@ def main(argv=None) -> dict:
 
     vm, pl, sched = vmap_vs_planned("singles")
     changes.append(_change("recompute only what changes", "vmap", vm, "planned", pl, n_block, 256))
-    repack = _time(
-        lambda: planned.isolate(model, block, {}, sched, test, table, repack=True), args.repeat
-    )
-    changes.append(
-        _change(
-            "singles' verdicts without re-packing the nominal ones",
-            "planned, repack",
-            repack,
-            "planned",
-            pl,
-            n_block,
-        )
-    )
+    # "singles' verdicts without re-packing the nominal ones" (3.5x, issue 8) is measured
+    # no more: the re-packing path is gone; its numbers are in docs/results_throughput.md.
     vm, pl, psched = vmap_vs_planned("pairs")
     changes.append(
         {

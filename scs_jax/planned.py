@@ -241,14 +241,11 @@ def isolate(
     sched: Schedule,
     test: AbstractConsistencyTest,
     table: Array,
-    repack: bool = False,
 ) -> Array:
     """[batch, n_candidates] bool: every node consistent under that candidate.
 
     readings: [batch, n_sensors]; params: {component: {field: [batch, ...]}};
-    table: [max_dof, n_nodes] thresholds (`engine.threshold_table`). `repack=True` is
-    the slower first version of the singles' verdicts, kept to measure the change
-    (benchmarks/throughput.py).
+    table: [max_dof, n_nodes] thresholds (`engine.threshold_table`).
     """
     model, params = cast(model, readings.dtype), cast(params, readings.dtype)
     lanes = Lanes(model, params, readings, test, table)
@@ -277,14 +274,12 @@ def isolate(
     packed, bad = [], []
     for pl in sched.bases:
         mine = {v: next(rej) for v in pl.nodes}
-        if sched.composed or repack:
+        if sched.composed:
             packed.append(_pack(model, mine, nom, batch))
-        if repack:
-            bad.append(jnp.any(packed[-1] != 0, axis=0))
-            continue
         # A single's verdict: its own nodes' rejects, or a nominal reject elsewhere.
         # (Reducing its packed words instead made XLA fuse the nominal packing into
-        # every candidate: 2/3 of the kernel's time in the profile.)
+        # every candidate: 2/3 of the kernel's time in the profile; docs/
+        # results_throughput.md, row "singles' verdicts without re-packing".)
         b = jnp.any((nom & ~_node_mask(model, pl.nodes)[:, None]) != 0, axis=0)
         for r in mine.values():
             b = b | r

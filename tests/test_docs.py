@@ -32,6 +32,7 @@ MODULES = [
     "low_level_stage",
     "hierarchy",
     "studies",
+    "timing",
 ] + [name for name in ("modes",) if (PACKAGE / name).is_dir() or (PACKAGE / f"{name}.py").exists()]
 
 
