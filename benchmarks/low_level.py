@@ -61,9 +61,9 @@ from scipy.stats import binomtest
 import scs_jax
 from scs_jax.apps.spacecraft import SpacecraftParams, no_fault, sensor_bias, sensor_names
 from scs_jax.apps.spacecraft.scenarios import sampler
-from scs_jax.apps.spacecraft.study_isolation import accel_study_model
 from scs_jax.low_level_stage import LowLevelStage
 from scs_jax.montecarlo import trial_keys
+from scs_jax.studies.accel import accel_study_model
 
 RATIOS = (2.0, 4.0, 6.0, 8.0, 10.0)
 DEFAULT_TRIALS, QUICK_TRIALS = 2000, 500

@@ -40,15 +40,9 @@ import numpy as np
 from jax import Array
 
 from . import flat, notices
+from ._inputs import _check_inputs, _numbers, _table, _validate_params
 from .consistency import AbstractConsistencyTest
-from .engine import (
-    _check_inputs,
-    _numbers,
-    _table,
-    _validate_params,
-    isolate_rows,
-    resolve_mode,
-)
+from .engine import isolate_rows, resolve_mode
 from .model import CompiledModel
 from .modes import AbstractMode, NodeStats, OnePass
 from .modes.one_pass import _cached, _kernel_args, _trial_index, block_size

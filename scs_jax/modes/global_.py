@@ -326,7 +326,7 @@ class GlobalParity(AbstractMode):
         """(D, dof), [batch, n_masks] each: the whole model's statistic under each
         suspension mask [n_masks, n_objects] (where `isolate` compares them with the
         thresholds). Readings [batch, n_sensors]."""
-        from ..engine import _validate_params
+        from .._inputs import _validate_params
 
         readings = jnp.asarray(readings)
         p = _validate_params(model, params, readings.shape[0])

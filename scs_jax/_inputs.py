@@ -1,0 +1,234 @@
+"""Input checks of `diagnose` and `detect`, run on the host before any tracing.
+
+Readings, per-trial params, P(FA) and tests are validated here and errors name the
+argument, trial or object at fault and say what to do; the threshold table is built
+(and checked at the readings' dtype) once per call.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from .consistency import AbstractConsistencyTest, ChiSquare
+from .jaxconfig import default_cache
+from .model import CompiledModel
+from .model._model import RedundancyWarning
+from .modes import AbstractMode, OnePass, threshold_table
+from .stats import _traced
+
+__all__ = ["PrecisionWarning"]
+
+
+class PrecisionWarning(UserWarning):
+    """float64 readings given while JAX's 64-bit mode is off: the diagnosis runs in
+    float32."""
+
+
+_thresholds = eqx.filter_jit(threshold_table)  # shared by every kernel and batch shape
+
+
+def _validate_params(model: CompiledModel, params, batch: int) -> dict:
+    params = {} if params is None else params
+    if not isinstance(params, Mapping):
+        raise TypeError(
+            "params must be a mapping {component: {field: [batch, ...]}}; got "
+            f"{type(params).__name__}."
+        )
+    out = {}
+    for name, fields in params.items():
+        if name not in model.component_names:
+            raise ValueError(
+                f"params names unknown component {name!r}; components are "
+                f"{list(model.component_names)}."
+            )
+        if not isinstance(fields, Mapping):
+            raise TypeError(
+                f"params[{name!r}] must be a mapping {{field: [batch, ...]}}; got "
+                f"{type(fields).__name__}."
+            )
+        i = model.component_names.index(name)
+        out[name] = {}
+        for f, v in fields.items():
+            if f not in model.param_fields[i]:
+                raise ValueError(
+                    f"params[{name!r}] names {f!r}, which is not an array field of that "
+                    f"component; per-trial fields are {list(model.param_fields[i])}."
+                )
+            where = f"params[{name!r}][{f!r}]"
+            v = _numbers(v, where)
+            ref = np.shape(getattr(model.components[i], f))
+            if v.shape != (batch, *ref):
+                raise ValueError(
+                    f"{where} must have shape {(batch, *ref)} "
+                    f"(batch, then the field's shape); got {v.shape}."
+                )
+            if not _traced(v):
+                finite = np.isfinite(np.asarray(v)).reshape(batch, -1).all(axis=1)
+                if not finite.all():
+                    t = int(np.flatnonzero(~finite)[0])
+                    raise ValueError(
+                        f"{where} is not finite in trial {t} ({np.asarray(v)[t]!r}; "
+                        f"{int((~finite).sum())} trial(s) in all): a component's field must "
+                        "be a finite number in every trial; fix those trials or diagnose "
+                        "them apart."
+                    )
+            out[name][f] = v
+    return out
+
+
+def _numbers(v, where: str) -> Array:
+    """`v` as a JAX array of real numbers; TypeError naming `where` otherwise."""
+    if not isinstance(v, jax.Array | np.ndarray):
+        try:
+            v = np.asarray(v)
+        except (TypeError, ValueError) as e:  # ragged lists and the like
+            raise TypeError(f"{where} must be an array of real numbers; {e}") from None
+    kind = np.dtype(v.dtype).kind
+    if jnp.issubdtype(v.dtype, jnp.floating) and jnp.finfo(v.dtype).bits < 32:
+        raise ValueError(
+            f"{where} are {np.dtype(v.dtype).name}: too coarse for the statistics (1/σ² "
+            "overflows); give float32 or float64."
+        )
+    if kind not in "biuf":
+        raise TypeError(
+            f"{where} must be real numbers (float32 or float64; NaN = missing where that "
+            f"is allowed); got dtype {np.dtype(v.dtype).name}."
+        )
+    return jnp.asarray(v)
+
+
+def _as_readings(model: CompiledModel, readings) -> Array:
+    """The readings as a floating JAX array [batch, n_sensors], checked before any work:
+    real numbers, float32 or float64 (or integers), no ±inf (NaN = missing)."""
+    if getattr(readings, "dtype", None) == np.float64 and not jax.config.jax_enable_x64:
+        warnings.warn(
+            "readings are float64 but JAX's 64-bit mode is off, so the diagnosis computes "
+            "in float32. Enable it with jax.config.update('jax_enable_x64', True) (or "
+            "JAX_ENABLE_X64=1) before any JAX computation, or give float32 readings.",
+            PrecisionWarning,
+            stacklevel=4,  # the caller of diagnose / detect
+        )
+    host = readings if isinstance(readings, np.ndarray) else None  # no round trip
+    readings = _numbers(readings, "readings")
+    if not jnp.issubdtype(readings.dtype, jnp.floating):
+        readings = readings.astype(float)
+    if readings.ndim != 2 or readings.shape[1] != model.n_sensors:
+        raise ValueError(
+            f"readings must have shape [batch, n_sensors={model.n_sensors}] "
+            f"(sensors {list(model.sensor_names)[:4]}…); got {readings.shape}."
+        )
+    if readings.shape[0] == 0:
+        raise ValueError("readings hold no trial: give at least one row.")
+    if not _traced(readings):
+        host = np.asarray(readings) if host is None else host
+        inf = np.isinf(host)
+        if inf.any():
+            t, j = (int(x[0]) for x in np.nonzero(inf))
+            more = f" ({int(inf.sum())} infinite readings in all)" if inf.sum() > 1 else ""
+            raise ValueError(
+                f"readings[{t}, {j}] (sensor {model.sensor_names[j]!r}, trial {t}) is "
+                f"{'+' if host[t, j] > 0 else '-'}inf{more}: an infinite reading is not a "
+                "measurement (a saturated sensor?). Use NaN for a missing reading (it "
+                "drops out of that trial), or the sensor's range limit if it saturated."
+            )
+    return readings
+
+
+def _check_inputs(model, readings, pfa, test, mode: AbstractMode):
+    default_cache()
+    if not isinstance(model, CompiledModel):
+        raise ValueError(f"model must be a built model (Model(...).build()); got {type(model)}.")
+    readings = _as_readings(model, readings)
+    names = mode.test_names(model)
+    if test is None:
+        test = ChiSquare(_pfa_vector(model, 0.01 if pfa is None else pfa, names))
+    elif pfa is not None:
+        raise ValueError("Give either pfa (for the chi-square test) or test, not both.")
+    if not isinstance(test, AbstractConsistencyTest):
+        raise ValueError(f"test must be a consistency test object; got {test!r}.")
+    mode.validate(model, test)
+    _check_test_shape(test, names, mode)
+    if model.undetectable and (model.n_sensors == 0 or isinstance(mode, OnePass)):
+        warnings.warn(model.undetectable, RedundancyWarning, stacklevel=3)
+    return readings, test
+
+
+def _check_test_shape(test, names, mode) -> None:
+    """A test's threshold is a scalar or one per test of the mode."""
+    dof = jax.ShapeDtypeStruct((), jnp.int32)
+    shape = jax.eval_shape(test.threshold, dof).shape
+    if shape not in ((), (len(names),)):
+        what = (
+            "the model's nodes, in model.node_names order"
+            if isinstance(mode, OnePass)
+            else (f"{list(names)}")
+        )
+        raise ValueError(
+            f"test={type(test).__name__}(...) gives thresholds of shape {shape}, but this "
+            f"mode runs {len(names)} tests ({what}): give its parameter as a scalar or "
+            f"{len(names)} values, in that order."
+        )
+
+
+def _table(model, test, mode, dtype):
+    table = _thresholds(model, test, dtype, mode.max_dof(model), len(mode.test_names(model)))
+    if isinstance(test, ChiSquare) and not _traced(table):
+        _check_thresholds(np.asarray(table), test, mode.test_names(model), jnp.dtype(dtype))
+    return table
+
+
+def _check_thresholds(table: np.ndarray, test: ChiSquare, names, dtype) -> None:
+    """Every chi-square threshold finite and > 0 at the readings' dtype: a P(FA) that
+    rounds to 0 (below the dtype's tiny) never rejects, one that rounds to 1 always does."""
+    bad = ~np.isfinite(table) | (table <= 0)
+    if not bad.any():
+        return
+    d, i = (int(x[0]) for x in np.nonzero(bad))
+    pfa = float(np.broadcast_to(np.asarray(test.pfa, dtype=float), (len(names),))[i])
+    info = np.finfo(dtype)
+    where = f"pfa={pfa!r} (test {names[i]!r}, dof {d + 1})"
+    wider = " or float64 readings (with jax_enable_x64 on)" if info.bits < 64 else ""
+    if np.isinf(table[d, i]) or np.isnan(table[d, i]):
+        raise ValueError(
+            f"{where} gives an infinite chi-square threshold in {dtype.name}: no statistic "
+            f"could exceed it. {dtype.name} cannot resolve a P(FA) below about "
+            f"{info.tiny:.1e} (finfo.tiny); give a larger pfa{wider}."
+        )
+    raise ValueError(
+        f"{where} gives a zero chi-square threshold in {dtype.name}: every test would "
+        f"reject. 1 - pfa must be at least {dtype.name}'s resolution below 1, "
+        f"{info.epsneg:.1e} (finfo.epsneg); give a smaller pfa{wider}."
+    )
+
+
+def _pfa_vector(model: CompiledModel, pfa, tests: Sequence[str] | None = None) -> np.ndarray:
+    """P(FA) per test: the one-pass mode's tests are the nodes; other modes name theirs."""
+    tests = model.node_names if tests is None else tuple(tests)
+    per_node = tests == model.node_names
+    if isinstance(pfa, Mapping):
+        if not per_node:
+            raise ValueError(
+                f"pfa as {{node: pfa}} sets one-pass node tests; this mode runs the tests "
+                f"{list(tests)}: give a scalar pfa."
+            )
+        out = np.full(model.n_nodes, 0.01)
+        for node, p in pfa.items():
+            out[model.node_index(node)] = p
+        pfa = out
+    try:
+        arr = np.asarray(pfa, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"pfa must be a number or an array of numbers; got {pfa!r}.") from None
+    if arr.shape not in ((), (len(tests),)):
+        what = f"one value per node ({model.n_nodes})" if per_node else f"{len(tests)} value(s)"
+        raise ValueError(f"pfa must be a scalar or {what}; got shape {arr.shape}.")
+    if not np.all((arr > 0) & (arr < 1)):
+        raise ValueError(f"pfa must lie in (0, 1); got {pfa!r}.")
+    return arr
