@@ -23,7 +23,10 @@ from .model._model import RedundancyWarning
 from .modes import AbstractMode, OnePass, threshold_table
 from .stats import _traced
 
-__all__ = ["PrecisionWarning"]
+__all__ = ["DEFAULT_PFA", "PrecisionWarning"]
+
+DEFAULT_PFA = 0.01
+"""P(FA) of every test `pfa` leaves unset (no pfa at all, or nodes a {node: pfa} omits)."""
 
 
 class PrecisionWarning(UserWarning):
@@ -148,7 +151,7 @@ def _check_inputs(model, readings, pfa, test, mode: AbstractMode):
     readings = _as_readings(model, readings)
     names = mode.test_names(model)
     if test is None:
-        test = ChiSquare(_pfa_vector(model, 0.01 if pfa is None else pfa, names))
+        test = ChiSquare(_pfa_vector(model, DEFAULT_PFA if pfa is None else pfa, names))
     elif pfa is not None:
         raise ValueError("Give either pfa (for the chi-square test) or test, not both.")
     if not isinstance(test, AbstractConsistencyTest):
@@ -218,7 +221,7 @@ def _pfa_vector(model: CompiledModel, pfa, tests: Sequence[str] | None = None) -
                 f"pfa as {{node: pfa}} sets one-pass node tests; this mode runs the tests "
                 f"{list(tests)}: give a scalar pfa."
             )
-        out = np.full(model.n_nodes, 0.01)
+        out = np.full(model.n_nodes, DEFAULT_PFA)
         for node, p in pfa.items():
             out[model.node_index(node)] = p
         pfa = out

@@ -22,6 +22,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from . import reference
+from ._inputs import DEFAULT_PFA
 from .consistency import AbstractConsistencyTest, ChiSquare
 from .model import CompiledModel
 from .suspensions import candidate_masks
@@ -107,7 +108,7 @@ def explain(
     if pfa is not None and test is not None:
         raise ValueError("Give either pfa (for the chi-square test) or test, not both.")
     if test is None:
-        test = ChiSquare(reference._pfa_vector(model, 0.01 if pfa is None else pfa))
+        test = ChiSquare(reference._pfa_vector(model, DEFAULT_PFA if pfa is None else pfa))
     names = (suspend,) if isinstance(suspend, str) else tuple(suspend)
     mask = np.zeros(model.n_objects, bool)
     if names:

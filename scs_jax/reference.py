@@ -27,6 +27,7 @@ import jax
 import numpy as np
 import scipy.stats
 
+from ._inputs import DEFAULT_PFA
 from .consistency import ChiSquare, FixedThreshold, Percent
 from .model import CompiledModel
 from .suspensions import candidate_masks
@@ -251,12 +252,11 @@ def check(values: list[list[Value]], test) -> list[tuple]:
 
 
 def _pfa_vector(model: CompiledModel, pfa) -> np.ndarray:
-    if isinstance(pfa, Mapping):
-        out = np.full(model.n_nodes, 0.01)
-        for name, p in pfa.items():
-            out[model.node_names.index(name)] = p
-        return out
-    return np.broadcast_to(np.asarray(pfa, dtype=float), (model.n_nodes,)).copy()
+    """Per-node P(FA), validated as the engine validates it (input handling, not
+    semantics: the oracle shares it)."""
+    from ._inputs import _pfa_vector as validated
+
+    return np.broadcast_to(validated(model, pfa), (model.n_nodes,)).astype(float)
 
 
 def diagnose(
@@ -277,7 +277,7 @@ def diagnose(
     if pfa is not None and test is not None:
         raise ValueError("Give either pfa (for the chi-square test) or test, not both.")
     if test is None:
-        test = ChiSquare(_pfa_vector(model, 0.01 if pfa is None else pfa))
+        test = ChiSquare(_pfa_vector(model, DEFAULT_PFA if pfa is None else pfa))
     names, masks = candidate_masks(model, candidates)
     nothing = np.zeros(model.n_objects, dtype=bool)
     params = params or {}

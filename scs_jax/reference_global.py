@@ -25,6 +25,7 @@ import jax
 import numpy as np
 import scipy.stats
 
+from ._inputs import DEFAULT_PFA, _pfa_vector
 from .model import CompiledModel
 from .suspensions import candidate_masks
 
@@ -161,7 +162,7 @@ def diagnose(
     model: CompiledModel,
     readings: np.ndarray,
     *,
-    pfa: float = 0.01,
+    pfa: float = DEFAULT_PFA,
     candidates="singles",
     params: Mapping[str, Mapping[str, Any]] | None = None,
     x0: np.ndarray | None = None,
@@ -169,6 +170,7 @@ def diagnose(
     """Global-mode diagnosis of readings [batch, n_sensors], one trial and candidate at a
     time. x0 [batch, n_nodes]: starting points (default 0; a linear model needs none)."""
     readings = np.asarray(readings, dtype=float)
+    pfa = float(_pfa_vector(model, pfa, ("model",)))  # validated as the engine does
     names, masks = candidate_masks(model, candidates)
     params = params or {}
     batch = readings.shape[0]

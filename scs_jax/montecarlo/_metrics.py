@@ -8,6 +8,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from .._inputs import DEFAULT_PFA
 from ..engine import Diagnosis
 from ..model import CompiledModel
 
@@ -79,7 +80,7 @@ def false_alarms(
     model: CompiledModel,
     readings,
     *,
-    pfa: float = 0.01,
+    pfa: float = DEFAULT_PFA,
     mode: Any = "one_pass",
     level: float = 0.95,
     params: Mapping[str, Mapping[str, Any]] | None = None,
