@@ -23,6 +23,7 @@ from . import notices
 from . import persistence as ps
 from .model import CompiledModel
 from .montecarlo import _COMPILING, Progress, _check_candidates, _count, _seed, trial_keys
+from .montecarlo._run import _check_model_and_sampler
 from .suspensions import candidate_masks
 from .timeseries import Carry, diagnose_series
 
@@ -151,10 +152,7 @@ def run_series(
         chunk_size: trajectories per chunk (memory bound); results do not depend on it.
         diagnose_kwargs: to `diagnose_series` (pfa=…, test=…, mode=…).
     """
-    if not isinstance(model, CompiledModel):
-        raise TypeError(f"model must be a built model (Model.build()); got {type(model).__name__}.")
-    if not callable(sampler):
-        raise TypeError(f"sampler must be callable(keys, index) -> SeriesTrials; got {sampler!r}.")
+    _check_model_and_sampler(model, sampler, "SeriesTrials")
     n = _count("n_trajectories", n_trajectories, 0)
     chunk_size = _count("chunk_size", chunk_size, 1)
     deadline = _count("deadline", deadline, 0)

@@ -9,7 +9,6 @@ and compiles the message schedule of DESIGN.md's semantics. Nothing here is trac
 
 from __future__ import annotations
 
-import difflib
 import warnings
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -20,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._components import AbstractComponent, Relation, explain_trace_error
-from ._lint import shared_readings
+from ._lint import _undetectable, _unsourced_nodes, shared_readings
 
 __all__ = [
     "CompiledModel",
@@ -42,12 +41,6 @@ class NodeNameWarning(UserWarning):
     """A port name that looks like a typo: a node some component reads, that nothing
     else writes and no sensor measures, named like another node (`Model.build`, when
     `nodes=` is not given)."""
-
-
-_NO_SENSORS = (
-    "the model has no sensors: nothing can ever be detected (no relation ever has a value "
-    "to propagate, in either mode). Add sensors."
-)
 
 
 class RedundancyWarning(UserWarning):
@@ -454,71 +447,6 @@ class Model:
             if shared.certain:
                 warnings.warn(shared.message(), SharedReadingWarning, stacklevel=2)
         return compiled
-
-
-_TYPO_LOOKUPS = 8
-
-
-def _unsourced_nodes(comps, node_names, sensors_at) -> list[str]:
-    """Port names that look like typos: an input port of one component that no other
-    component touches and no sensor measures (so the relations reading it never run),
-    named like another node of the model."""
-    users: dict[str, list[int]] = {}
-    for ci, c in enumerate(comps):
-        for p in c.inputs + c.outputs:
-            users.setdefault(p, []).append(ci)
-    suspects = [
-        (node, users[node][0])
-        for v, node in enumerate(node_names)
-        if not sensors_at[v] and len(users[node]) == 1 and node in comps[users[node][0]].inputs
-    ]
-    out = []
-    # A look-up is O(n_nodes) (0.25 s among 10,000 like names): the first few only.
-    for node, ci in suspects[:_TYPO_LOOKUPS]:
-        like = difflib.get_close_matches(node, [n for n in node_names if n != node], 1, 0.7)
-        if not like:
-            continue
-        comp = comps[ci].name
-        out.append(
-            f"node {node!r} is read by component {comp!r}, but no sensor measures it and no "
-            f"other component writes it, so {comp!r}'s relations that read it never run: "
-            f"a typo for {like[0]!r}? Fix the port name; or, if {node!r} is meant, declare "
-            "the model's nodes (Model(..., nodes=[...]), which also turns typos into "
-            "errors), or silence this with warnings.filterwarnings('ignore', "
-            "category=scs_jax.model._model.NodeNameWarning)."
-        )
-    return out
-
-
-def _undetectable(specs, node_names, sensors_at, into, loop) -> str | None:
-    """Why no node can ever hold two values under one-pass propagation with every
-    reading present (None if some node can): a relation has a value when each node it
-    reads has a sensor or a relation of another component with a value."""
-    if not any(sensors_at):
-        return _NO_SENSORS
-    if loop:
-        return None  # the one-pass mode refuses the model; the global mode checks its own
-    live: dict[int, bool] = {}
-    for spec in specs:  # schedule order: a relation's sources come first
-        live[spec.id] = all(
-            src.sensors or any(live.get(j, False) for j in src.relations) for src in spec.sources
-        )
-    counts = [len(sensors_at[v]) + sum(live[k] for k in into[v]) for v in range(len(node_names))]
-    if any(c >= 2 for c in counts):
-        return None
-    example = ""
-    by_id = {spec.id: spec for spec in specs}
-    for v in range(len(node_names)):
-        got = [by_id[k].label for k in into[v] if live[k]]
-        if got and not sensors_at[v]:
-            example = f"; e.g. node {node_names[v]!r} gets only {got[0]!r}"
-            break
-    return (
-        "no node can hold two values under one-pass propagation (each gets at most one "
-        f"sensor reading or relation message{example}), so nothing can ever be detected "
-        "in mode='one_pass': add a sensor at a node that a relation already reaches "
-        "(model.summary() lists each node's values)."
-    )
 
 
 def _arrayify(x):

@@ -135,6 +135,13 @@ def _check_trials(trials: Any, size: int, model: CompiledModel) -> None:
         )
 
 
+def _check_model_and_sampler(model, sampler, returns: str) -> None:
+    if not isinstance(model, CompiledModel):
+        raise TypeError(f"model must be a built model (Model.build()); got {type(model).__name__}.")
+    if not callable(sampler):
+        raise TypeError(f"sampler must be callable(keys, index) -> {returns}; got {sampler!r}.")
+
+
 def chunks(
     model: CompiledModel,
     sampler: Callable[[jax.Array, np.ndarray], Trials],
@@ -215,10 +222,7 @@ def run(
     Options are checked before any trial is sampled; a bad one raises `TypeError` or
     `ValueError` naming it.
     """
-    if not isinstance(model, CompiledModel):
-        raise TypeError(f"model must be a built model (Model.build()); got {type(model).__name__}.")
-    if not callable(sampler):
-        raise TypeError(f"sampler must be callable(keys, index) -> Trials; got {sampler!r}.")
+    _check_model_and_sampler(model, sampler, "Trials")
     n_trials = _count("n_trials", n_trials, 0)
     chunk_size = _count("chunk_size", chunk_size, 1)
     seed = _seed(seed)
