@@ -20,7 +20,7 @@ from .consistency import AbstractConsistencyTest, ChiSquare
 from .jaxconfig import default_cache
 from .model import CompiledModel
 from .model._model import RedundancyWarning
-from .modes import AbstractMode, OnePass, threshold_table
+from .modes import AbstractMode, OnePass
 from .stats import _traced
 
 __all__ = ["DEFAULT_PFA", "PrecisionWarning"]
@@ -34,7 +34,46 @@ class PrecisionWarning(UserWarning):
     float32."""
 
 
-_thresholds = eqx.filter_jit(threshold_table)  # shared by every kernel and batch shape
+@eqx.filter_jit
+def _threshold_kernel(test, dtype, max_dof: int, n_tests: int) -> Array:
+    # The model only gives max_dof and n_tests; passing it would flatten it every call.
+    dofs = jnp.arange(1, max(max_dof, 1) + 1)
+    table = jax.vmap(test.threshold)(dofs)
+    return jnp.broadcast_to(table.reshape(len(dofs), -1), (len(dofs), n_tests)).astype(dtype)
+
+
+# Threshold tables of concrete tests, by value: a diagnose call with the same pfa (a
+# Monte Carlo loop, a benchmark) reuses the table instead of running the inverse CDF.
+_TABLES: dict = {}
+_TABLES_MAX = 64
+
+
+def _value_key(tree):
+    """A hashable key of a pytree's structure and leaf values; None if a leaf is traced."""
+    leaves, treedef = jax.tree.flatten(tree)
+    key = []
+    for leaf in leaves:
+        if _traced(leaf):
+            return None
+        a = np.asarray(leaf)
+        key.append((a.dtype.str, a.shape, a.tobytes()))
+    return treedef, tuple(key)
+
+
+def _thresholds(model, test, dtype, max_dof: int, n_tests: int) -> Array:
+    """`modes.threshold_table` (same values), cached by the test's values."""
+    key = _value_key(test)
+    if key is None:
+        return _threshold_kernel(test, jnp.dtype(dtype), max_dof, n_tests)
+    # The thresholds are computed at JAX's default precision (x64 on or off), then cast.
+    wide = jax.dtypes.canonicalize_dtype(jnp.float64).name
+    key = (key, wide, jnp.dtype(dtype).name, max_dof, n_tests)
+    hit = _TABLES.get(key)
+    if hit is None:
+        if len(_TABLES) >= _TABLES_MAX:
+            _TABLES.pop(next(iter(_TABLES)))
+        hit = _TABLES[key] = _threshold_kernel(test, jnp.dtype(dtype), max_dof, n_tests)
+    return hit
 
 
 def _validate_params(model: CompiledModel, params, batch: int) -> dict:
@@ -163,10 +202,23 @@ def _check_inputs(model, readings, pfa, test, mode: AbstractMode):
     return readings, test
 
 
+_SHAPES: dict = {}  # threshold shape by the test's structure and leaf shapes
+
+
+def _threshold_shape(test) -> tuple[int, ...]:
+    leaves, treedef = jax.tree.flatten(test)
+    key = (treedef, tuple((jnp.shape(x), jnp.result_type(x).name) for x in leaves))
+    if key not in _SHAPES:
+        if len(_SHAPES) >= _TABLES_MAX:
+            _SHAPES.clear()
+        dof = jax.ShapeDtypeStruct((), jnp.int32)
+        _SHAPES[key] = jax.eval_shape(test.threshold, dof).shape
+    return _SHAPES[key]
+
+
 def _check_test_shape(test, names, mode) -> None:
     """A test's threshold is a scalar or one per test of the mode."""
-    dof = jax.ShapeDtypeStruct((), jnp.int32)
-    shape = jax.eval_shape(test.threshold, dof).shape
+    shape = _threshold_shape(test)
     if shape not in ((), (len(names),)):
         what = (
             "the model's nodes, in model.node_names order"

@@ -48,12 +48,20 @@ def _initial(prog: Program, readings: Array, sigma: Array) -> Flat:
 
 def _best(flat: Flat, rows: Array):
     """`messages.select`'s chain over the last axis of rows [..., w]: the first available
-    candidate of lowest variance."""
-    g = flat[:, rows[..., 0]]
-    m, v, a = g[0], g[1], g[2] > 0
+    candidate of lowest variance (none available where w is 0)."""
+    if rows.shape[-1] == 0:
+        shape = (*rows.shape[:-1], flat.shape[-1])
+        return jnp.zeros(shape, flat.dtype), jnp.ones(shape, flat.dtype), jnp.zeros(shape, bool)
+
+    def gather(c):
+        # One gather per plane: a gather of [3, ...] slabs compiles to an elementwise
+        # gather plus a transpose on XLA:CPU (1.3-1.6x slower isolation, measured).
+        r = rows[..., c]
+        return flat[0][r], flat[1][r], flat[2][r] > 0
+
+    m, v, a = gather(0)
     for c in range(1, rows.shape[-1]):
-        g = flat[:, rows[..., c]]
-        m2, v2, a2 = g[0], g[1], g[2] > 0
+        m2, v2, a2 = gather(c)
         take = a2 & (~a | (v2 < v))
         m, v, a = jnp.where(take, m2, m), jnp.where(take, v2, v), a | a2
     return m, v, a
@@ -174,7 +182,8 @@ def detect(
     table: Array,
     n_nodes: int,
 ) -> tuple[Array, ...]:
-    """NodeStats fields [B, n_nodes] with nothing suspended (`NodeStats` order).
+    """NodeStats fields [n_nodes, B] with nothing suspended (`NodeStats` order; nodes
+    first: the caller transposes on the host, cheaper than XLA:CPU's transposes).
 
     prog: `program.detection_program`; fields: per kind {field: [n_members, ...]}.
     """
@@ -185,14 +194,14 @@ def detect(
 
     def fill(value, default):
         full = jnp.broadcast_to(jnp.asarray(default, value.dtype), (n_nodes, batch))
-        return full.at[node].set(value).T
+        return full.at[node].set(value)
 
     thr0 = jnp.broadcast_to(table[0][:, None], (n_nodes, batch)).astype(thr.dtype)
     return (
         fill(rej, False),
         fill(stat, 0.0),
         fill(dof, 0),
-        thr0.at[node].set(thr).T,
+        thr0.at[node].set(thr),
         fill(est, 0.0),
         fill(var, jnp.inf),
     )
@@ -211,7 +220,8 @@ def isolate(
     table: Array,
     n_nodes: int,
 ) -> Array:
-    """[B, n_candidates] bool: every node consistent under that candidate."""
+    """[n_candidates, B] bool: every node consistent under that candidate (candidates
+    first: the caller transposes on the host)."""
     prog, batch = iso.program, readings.shape[0]
     flat = _values(prog, kinds, fields, sigma, readings, params, index)
     (rej,) = _tests(prog, flat, test, table, fit=False)
@@ -226,7 +236,7 @@ def isolate(
     bad = own | (n_nominal[None] > mine)
     if iso.pair_a.shape[0]:
         bad = jnp.concatenate([bad, _pairs(iso, rej, nominal, n_nodes)])
-    return ~bad[iso.rows].T
+    return ~bad[iso.rows]
 
 
 def _count(flags: Array, rows: Array, n: int) -> Array:

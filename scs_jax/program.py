@@ -53,7 +53,8 @@ class Unit(NamedTuple):
 class Steps(NamedTuple):
     """Items of one kind, for `levels` consecutive levels (a scan when levels > 1).
 
-    member [L, n], sensors [L, n, n_src, ws], relations [L, n, n_src, wr], out [L, n].
+    member [L, n], sensors [L, n, n_src, ws], relations [L, n, n_src, wr], out [L, n];
+    ws or wr is 0 where no item of the step has such a candidate.
     """
 
     kind: int
@@ -203,7 +204,11 @@ def _segments(items, fams: Families, dummy_row: int, trash_row: int):
             ws = max((len(s) for g in groups for it in g for s in it[3]), default=0)
             wr = max((len(r) for g in groups for it in g for r in it[4]), default=0)
             parts = [_steps(k, g, n, ws, wr, n_src, dummy_row, trash_row) for g in groups]
-            steps.append(Steps(k, *(np.stack(x) for x in zip(*parts, strict=True))))
+            member, sens, rels, out = (np.stack(x) for x in zip(*parts, strict=True))
+            # A table of unavailable rows only (no sensor at any source, or no relation)
+            # gets width 0: the kernel then gathers nothing for it.
+            sens, rels = (a if (a != dummy_row).any() else a[..., :0] for a in (sens, rels))
+            steps.append(Steps(k, member, sens, rels, out))
         segments.append(tuple(steps))
     return tuple(segments)
 

@@ -218,7 +218,10 @@ class OnePass(AbstractMode):
             def kernel(r, q):
                 return _family_detect(model, r, q, test, table)
 
-            nodes = NodeStats(*_blockwise(kernel, readings, params, size, place))
+            # The kernel returns [n_nodes, block]: transposing on the host is cheaper
+            # than in XLA:CPU (a bool transpose there cost ~1 ms per 4096 trials).
+            outs = _blockwise(kernel, readings, params, size, place, axis=1)
+            nodes = NodeStats(*(jnp.asarray(x.T) for x in outs))
         return Detection(nodes, nodes.estimate, None)
 
     def isolate(self, model, readings, params, masks, test, table, *, chunk, place, carry=None):
@@ -232,7 +235,7 @@ class OnePass(AbstractMode):
             def kernel(r, q):
                 return _isolate(model, r, q, jmasks, test, table, size)
 
-            return np.asarray(_blockwise(kernel, readings, params, size, place))
+            return _blockwise(kernel, readings, params, size, place)
         # Trials whose readings are all finite may use the smaller closures of
         # `planned.plan(complete=True)`; the others need the general ones.
         finite = np.all(np.isfinite(np.asarray(readings)), axis=1)
@@ -262,14 +265,18 @@ class OnePass(AbstractMode):
             sub = readings, params
             if rows.size != n:
                 sub = jax.tree.map(lambda a, rows=rows: a[rows], sub)
-            consistent[rows] = np.asarray(_blockwise(kernel, *sub, size, place))
+            if self.method == "unrolled":  # [B, n_candidates]
+                consistent[rows] = _blockwise(kernel, *sub, size, place)
+            else:  # the family kernel: [n_candidates, B]
+                consistent[rows] = _blockwise(kernel, *sub, size, place, axis=1).T
         return consistent
 
 
-def _blockwise(kernel, readings, params, size: int, place):
+def _blockwise(kernel, readings, params, size: int, place, axis: int = 0):
     """kernel over fixed blocks of `size` trials (the last padded by repetition), so it
-    compiles once whatever the batch size. Splitting, padding and joining happen on the
-    host (NumPy): on the device each new batch size would compile its own slices."""
+    compiles once whatever the batch size; its outputs (trials on `axis`) joined as
+    NumPy arrays. Splitting, padding and joining happen on the host: on the device each
+    new batch size would compile its own slices."""
     n = readings.shape[0]
     readings, params = jax.tree.map(np.asarray, (readings, params))
     outs = []
@@ -277,8 +284,13 @@ def _blockwise(kernel, readings, params, size: int, place):
         take = np.minimum(np.arange(start, start + size), n - 1)
         sub = jax.tree.map(lambda a, take=take: a[take], (readings, params))
         outs.append(kernel(*place(sub)))
-    joined = jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a])[:n], *outs)
-    return jax.tree.map(jnp.asarray, joined)
+
+    def join(*parts):
+        return np.concatenate([np.asarray(x) for x in parts], axis=axis)[
+            (slice(None),) * axis + (slice(n),)
+        ]
+
+    return jax.tree.map(join, *outs)
 
 
 def _detect_unrolled(model, readings, params, test, table, place) -> NodeStats:
