@@ -197,44 +197,49 @@ def measure_families(model, readings, candidates, *, plan_batch: int, rebuild=No
 
 
 def measure(model, readings, candidates, *, max_units: int, vmap_batch: int, plan_batch: int):
-    """µs per diagnosis for detection, vmap and planned isolation, and compile times."""
-    from scs_jax import engine, lanes
-    from scs_jax import planned as pl
-    from scs_jax.consistency import ChiSquare
+    """µs per diagnosis of the earlier kernels, `diagnose(method="vmap")` and
+    `diagnose(method="unrolled")` end to end (public API), their compile times, and
+    detection alone (`detect`)."""
+    from scs_jax import detect, diagnose, notices
+    from scs_jax.planned import best_schedule
     from scs_jax.suspensions import candidate_masks
 
-    test = ChiSquare(engine._pfa_vector(model, 0.001))
-    table = engine.threshold_table(model, test, jnp.float32)
+    pfa = 0.001
     names, masks = candidate_masks(model, candidates)
     r = jnp.asarray(readings[:plan_batch], jnp.float32)
-    det = _best(lambda: lanes.detect(model, r, {}, test, table)[0])
     rv = r[:vmap_batch]
-    vm = _best(lambda: engine._isolate(model, rv, {}, jnp.asarray(masks), test, table, 64), 1)
-    out = {
-        "objects": model.n_objects,
-        "candidates": len(names),
-        "relations": len(model.relations),
-        "nodes": model.n_nodes,
-        "detected": float(np.mean(np.asarray(lanes.detect(model, r, {}, test, table)[0]).any(1))),
-        "detect_us": 1e6 * det[1] / plan_batch,
-        "detect_compile_s": det[0],
-        "vmap_us": 1e6 * vm[1] / vmap_batch,
-        "vmap_compile_s": vm[0],
-    }
-    # The planned kernel unrolls every candidate's changes: its size ("units", relation
-    # evaluations + node tests) sets its compile time and memory; big ones are skipped.
-    sched = pl.best_schedule(model, masks)[0]  # the trials have complete readings
-    units = sched.units
-    out["planned_units"] = units
-    if units <= max_units:
-        got = _best(lambda: pl.isolate(model, r, {}, sched, test, table))
-        mine = np.asarray(pl.isolate(model, r, {}, sched, test, table))[:vmap_batch]
-        theirs = np.asarray(engine._isolate(model, rv, {}, jnp.asarray(masks), test, table, 64))
-        out |= {
-            "planned_us": 1e6 * got[1] / plan_batch,
-            "planned_compile_s": got[0],
-            "same_as_vmap": bool(np.array_equal(mine, theirs)),
+
+    def run(x, method, chunk=None):
+        return diagnose(model, x, pfa=pfa, candidates=candidates, method=method, chunk=chunk)
+
+    with notices.quiet():
+        det = _best(lambda: detect(model, r, pfa=pfa).reject)
+        vm = _best(lambda: run(rv, "vmap", 64).suspects, 1)
+        out = {
+            "objects": model.n_objects,
+            "candidates": len(names),
+            "relations": len(model.relations),
+            "nodes": model.n_nodes,
+            "detected": float(np.mean(np.asarray(detect(model, r, pfa=pfa).reject).any(1))),
+            "detect_us": 1e6 * det[1] / plan_batch,
+            "detect_compile_s": det[0],
+            "vmap_us": 1e6 * vm[1] / vmap_batch,
+            "vmap_compile_s": vm[0],
         }
+        # The unrolled kernel traces every candidate's changes: its size ("units",
+        # relation evaluations + node tests) sets its compile time and memory; big ones
+        # are skipped.
+        units = best_schedule(model, masks)[0].units  # the trials have complete readings
+        out["planned_units"] = units
+        if units <= max_units:
+            got = _best(lambda: run(r, "unrolled").suspects)
+            mine = np.asarray(run(r, "unrolled").suspects)[:vmap_batch]
+            theirs = np.asarray(run(rv, "vmap", 64).suspects)
+            out |= {
+                "planned_us": 1e6 * got[1] / plan_batch,
+                "planned_compile_s": got[0],
+                "same_as_vmap": bool(np.array_equal(mine, theirs)),
+            }
     return out
 
 

@@ -59,10 +59,10 @@ def _strip(x: Any) -> Any:
 
 def run_case(name: str, seed: int = 0) -> dict[str, Any]:
     """The study of case `name` in quick mode at `seed`: its JSON numbers, runtimes dropped."""
-    from scs_jax.cli import _study
+    from scs_jax.cli import study
 
-    study, extra = CASES[name]
-    result, _ = _study(study)(None, trials=None, seed=seed, quick=True, **extra)
+    which, extra = CASES[name]
+    result, _ = study(which)(None, trials=None, seed=seed, quick=True, **extra)
     return _strip(json.loads(json.dumps(result, default=_default)))
 
 

@@ -148,10 +148,8 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     jax.config.update("jax_enable_compilation_cache", False)  # honest compile times
-    from scs_jax import diagnose, engine, lanes, planned, reference
+    from scs_jax import diagnose, reference
     from scs_jax.apps.spacecraft.model import spacecraft_model
-    from scs_jax.consistency import ChiSquare
-    from scs_jax.suspensions import candidate_masks
 
     def log(rec):
         print(json.dumps(rec), file=sys.stderr, flush=True)
@@ -216,44 +214,33 @@ def main(argv=None) -> dict:
         args.repeat,
     )
 
-    # Each speed change, before and after, in this run, on the same trials.
+    # Each speed change, before and after, in this run, on the same trials, through
+    # the public API: `diagnose(method=...)` selects the earlier kernels. (Issue 6's
+    # "detection layout" and "re-packing" rows timed kernels that are private or gone;
+    # their last numbers are in docs/results_throughput.md.)
     changes = []
-    test = ChiSquare(engine._pfa_vector(model, pfa))
-    table = engine.threshold_table(model, test, jnp.float32)
     n_block = 1024 if args.quick else 4096
     block = r32[:n_block]
-    changes.append(
-        _change(
-            "detection layout",
-            "per-trial vmap",
-            _time(lambda: engine._detect(model, block, {}, test, table).reject, args.repeat),
-            "lanes (trials on the last axis)",
-            _time(lambda: lanes.detect(model, block, {}, test, table)[0], args.repeat),
-            n_block,
+
+    def method_time(candidates, method, x, repeat):
+        chunk = 256 if method == "vmap" else None
+        return _time(
+            lambda: (
+                diagnose(
+                    model, x, pfa=pfa, candidates=candidates, method=method, chunk=chunk
+                ).suspects
+            ),
+            repeat,
         )
-    )
 
-    def vmap_vs_planned(candidates):
-        """(vmap, planned) timings; the vmap kernel runs 256 trials (seconds a call),
-        and rates are per trial, so they compare."""
-        masks = candidate_masks(model, candidates)[1]
-        sched, jm = planned.schedule(model, masks), jnp.asarray(masks)
-        vm = _time(lambda: engine._isolate(model, block[:256], {}, jm, test, table, 256), 1)
-        pl = _time(lambda: planned.isolate(model, block, {}, sched, test, table), args.repeat)
-        return vm, pl, sched
-
-    vm, pl, sched = vmap_vs_planned("singles")
-    changes.append(_change("recompute only what changes", "vmap", vm, "planned", pl, n_block, 256))
-    # "singles' verdicts without re-packing the nominal ones" (3.5x, issue 8) is measured
-    # no more: the re-packing path is gone; its numbers are in docs/results_throughput.md.
-    vm, pl, psched = vmap_vs_planned("pairs")
-    changes.append(
-        {
-            **_change("pairs composed from singles", "vmap", vm, "planned", pl, n_block, 256),
-            "composed_pairs": len(psched.composed),
-            "pairs_needing_joint_work": sum(bool(c.nodes) for c in psched.composed),
-        }
-    )
+    for cands, name in (
+        ("singles", "recompute only what changes"),
+        ("pairs", "pairs composed from singles"),
+    ):
+        # The vmap kernel runs 256 trials (seconds a call); rates are per trial.
+        vm = method_time(cands, "vmap", block[:256], 1)
+        pl = method_time(cands, "unrolled", block, args.repeat)
+        changes.append(_change(name, "vmap", vm, "planned (unrolled)", pl, n_block, 256))
     # Issue 11: the same diagnose() end to end, unrolled kernels (before) vs family
     # kernels (after, the default), first call (compile + run) and warm rate.
     for cands in ("singles", "pairs"):

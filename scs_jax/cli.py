@@ -67,7 +67,9 @@ MODE_STUDIES = ("fig21", "fig22", "noise_free")
 CMD_STUDIES = ("fig20", "fig22", "fig27")  # take --sigma-cmd-model / --sigma-cmd-sim
 
 
-def _study(name: str):
+def study(name: str):
+    """The study function behind `scs-jax reproduce NAME` (a key of `STUDIES`):
+    fn(out, trials=, seed=, quick=, ...) -> (result dict, text)."""
     module, fn, _ = STUDIES[name]
     return getattr(importlib.import_module(module), fn)
 
@@ -155,7 +157,7 @@ def main(argv=None) -> int:
         extra.update(sigmas)
         if name == "sigma-cmd":  # minutes in full: show its progress
             extra["progress"] = True
-        result, text = _study(name)(
+        result, text = study(name)(
             out, trials=args.trials, seed=args.seed, quick=args.quick, **extra
         )
         print(text)

@@ -19,13 +19,16 @@ A valid value that is NaN (a relation that returned NaN) makes every test's stat
 from __future__ import annotations
 
 import abc
+import operator
+from collections.abc import Sequence
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from .parity import node_wls
+from .parity import fold, node_wls, node_wls_columns
 from .stats import _concrete, chi2_threshold
 
 __all__ = ["AbstractConsistencyTest", "ChiSquare", "FixedThreshold", "Percent"]
@@ -41,6 +44,21 @@ class AbstractConsistencyTest(eqx.Module):
     @abc.abstractmethod
     def threshold(self, dof: Array) -> Array:
         """Threshold for a node with `dof` degrees of freedom: scalar, or [n_nodes]."""
+
+    def statistic_columns(
+        self, values: Sequence[Array], variances: Sequence[Array], valid: Sequence[Array]
+    ) -> tuple[Array, Array]:
+        """`statistic` for a node's m values given as m arrays of one shape (a batch of
+        nodes and trials, as the family kernels hold them): (statistic, dof) of that
+        shape. The default stacks them and maps `statistic`; the built-in tests
+        override it with elementwise folds (one fused loop on XLA:CPU)."""
+        shape = jnp.shape(values[0])
+        flat = [
+            jnp.stack([jnp.reshape(x, (-1,)) for x in a], axis=-1)
+            for a in (values, variances, valid)
+        ]
+        stat, dof = jax.vmap(self.statistic)(*flat)
+        return stat.reshape(shape), dof.reshape(shape)
 
     def __call__(self, values: Array, variances: Array, valid: Array) -> tuple[Array, Array]:
         stat, dof = self.statistic(values, variances, valid)
@@ -64,6 +82,10 @@ class ChiSquare(AbstractConsistencyTest):
         fit = node_wls(values, variances, valid)
         return fit.statistic, fit.dof
 
+    def statistic_columns(self, values, variances, valid):
+        fit = node_wls_columns(values, variances, valid)
+        return fit.statistic, fit.dof
+
     def threshold(self, dof):
         dtype = jnp.result_type(jnp.asarray(self.pfa), float)
         return chi2_threshold(self.pfa, jnp.asarray(dof, dtype))
@@ -75,6 +97,15 @@ def _range(values: Array, valid: Array) -> Array:
     lo = jnp.min(jnp.where(valid, values, jnp.inf))
     spread = hi - lo
     return jnp.where(jnp.sum(valid) >= 2, jnp.where(jnp.isnan(spread), jnp.inf, spread), 0.0)
+
+
+def _range_columns(values, valid) -> tuple[Array, Array]:
+    """`_range` and the valid count over columns (a node's values as m arrays)."""
+    hi = fold(jnp.maximum, [jnp.where(a, x, -jnp.inf) for x, a in zip(values, valid, strict=True)])
+    lo = fold(jnp.minimum, [jnp.where(a, x, jnp.inf) for x, a in zip(values, valid, strict=True)])
+    count = fold(operator.add, [a.astype(jnp.int32) for a in valid])
+    spread = hi - lo
+    return jnp.where(count >= 2, jnp.where(jnp.isnan(spread), jnp.inf, spread), 0.0), count
 
 
 def _dof(valid: Array) -> Array:
@@ -96,6 +127,10 @@ class FixedThreshold(AbstractConsistencyTest):
 
     def statistic(self, values, variances, valid):
         return _range(values, valid), _dof(valid)
+
+    def statistic_columns(self, values, variances, valid):
+        rng, count = _range_columns(values, valid)
+        return rng, jnp.maximum(count - 1, 0)
 
     def threshold(self, dof):
         return jnp.asarray(self.threshold_value)
@@ -121,6 +156,16 @@ class Percent(AbstractConsistencyTest):
         safe = jnp.where(mean > 0, mean, 1.0)
         pct = jnp.where(mean > 0, 100 * rng / safe, jnp.where(rng > 0, jnp.inf, 0.0))
         return pct, _dof(valid)
+
+    def statistic_columns(self, values, variances, valid):
+        rng, count = _range_columns(values, valid)
+        total = fold(
+            operator.add, [jnp.where(a, x, 0.0) for x, a in zip(values, valid, strict=True)]
+        )
+        mean = jnp.abs(total / jnp.maximum(count, 1).astype(rng.dtype))
+        safe = jnp.where(mean > 0, mean, 1.0)
+        pct = jnp.where(mean > 0, 100 * rng / safe, jnp.where(rng > 0, jnp.inf, 0.0))
+        return pct, jnp.maximum(count - 1, 0)
 
     def threshold(self, dof):
         return jnp.asarray(self.threshold_value)

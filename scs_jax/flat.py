@@ -21,7 +21,7 @@ from jax import Array
 
 from .consistency import AbstractConsistencyTest
 from .families import Kind
-from .parity import node_wls
+from .parity import node_wls_columns
 from .program import Isolation, Program
 
 __all__ = ["detect", "isolate"]
@@ -127,16 +127,21 @@ def _tests(prog: Program, flat: Flat, test: AbstractConsistencyTest, table: Arra
     batch = mean.shape[1]
 
     def bucket(rows, node):  # rows [T, w], node [T] -> outputs [T, B]
-        z, s2, a = mean[rows], var[rows], ok[rows]  # [T, w, B]
-        per = jax.vmap(jax.vmap(test.statistic, in_axes=(1, 1, 1)))
-        stat, dof = per(z, s2, a)
+        # A node's w values as w arrays [T, B]: the statistic's sums become elementwise
+        # folds that XLA fuses into one loop (a reduction per sum over [T, w, B] was
+        # most of the tests' time).
+        cols = range(rows.shape[1])
+        z = [mean[rows[:, c]] for c in cols]
+        s2 = [var[rows[:, c]] for c in cols]
+        a = [ok[rows[:, c]] for c in cols]
+        stat, dof = test.statistic_columns(z, s2, a)
         # A chain of selects, not a gather per trial (XLA:CPU gathers elementwise).
         thr = jnp.broadcast_to(table[0, node][:, None], dof.shape)
         for d in range(2, min(rows.shape[1], table.shape[0] + 1)):
             thr = jnp.where(dof == d, table[d - 1, node][:, None], thr)
         res = ((dof >= 1) & (stat > thr),)
         if fit:
-            wls = jax.vmap(jax.vmap(node_wls, in_axes=(1, 1, 1)))(z, s2, a)
+            wls = node_wls_columns(z, s2, a)
             res += (stat, dof, thr, wls.estimate, wls.variance)
         return res
 
@@ -220,8 +225,7 @@ def isolate(
     table: Array,
     n_nodes: int,
 ) -> Array:
-    """[n_candidates, B] bool: every node consistent under that candidate (candidates
-    first: the caller transposes on the host)."""
+    """[B, n_candidates] bool: every node consistent under that candidate."""
     prog, batch = iso.program, readings.shape[0]
     flat = _values(prog, kinds, fields, sigma, readings, params, index)
     (rej,) = _tests(prog, flat, test, table, fit=False)
@@ -236,7 +240,8 @@ def isolate(
     bad = own | (n_nominal[None] > mine)
     if iso.pair_a.shape[0]:
         bad = jnp.concatenate([bad, _pairs(iso, rej, nominal, n_nodes)])
-    return ~bad[iso.rows]
+    # Transposed here: XLA:CPU transposes [1036, 4096] bools in ~1 ms, NumPy in ~30.
+    return ~bad[iso.rows].T
 
 
 def _count(flags: Array, rows: Array, n: int) -> Array:

@@ -3,7 +3,9 @@
 Two forms:
 
 - `node_wls`: the constraint-suspension node, where every value measures one scalar
-  (H = a column of ones, N = 1). This is what the engine calls at every node.
+  (H = a column of ones, N = 1). This is what the engine calls at every node;
+  `node_wls_columns` is the same fit with the node's m values given as m arrays (the
+  family kernels' layout), computed elementwise.
 - `parity`: a general geometry `z = H x + e`.
 
 Both take a validity mask: invalid entries (missing sensors, unavailable messages) drop
@@ -20,12 +22,14 @@ NaN (inf − inf) gives D = +inf with the dof unchanged, so the node rejects.
 
 from __future__ import annotations
 
+import operator
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import jax.numpy as jnp
 from jax import Array
 
-__all__ = ["NodeFit", "ParityFit", "node_wls", "parity"]
+__all__ = ["NodeFit", "ParityFit", "node_wls", "node_wls_columns", "parity"]
 
 
 class NodeFit(NamedTuple):
@@ -88,6 +92,60 @@ def node_wls(values: Array, variances: Array, valid: Array) -> NodeFit:
     )
     dof = jnp.maximum(jnp.sum(valid, dtype=jnp.int32) - 1, 0)
     return NodeFit(x_hat, var_hat.astype(z.dtype), d, dof)
+
+
+def fold(op: Callable[[Array, Array], Array], xs: Sequence[Array]) -> Array:
+    """op applied left to right over xs (a reduction over a node's values, unrolled)."""
+    out = xs[0]
+    for x in xs[1:]:
+        out = op(out, x)
+    return out
+
+
+def node_wls_columns(
+    values: Sequence[Array], variances: Sequence[Array], valid: Sequence[Array]
+) -> NodeFit:
+    """`node_wls` with the node's m values as m arrays of one shape (each [...]; a
+    batch of nodes and trials): the same formulas, reductions unrolled into elementwise
+    folds, so that XLA fuses the whole test into one loop instead of a reduction per
+    sum. Fields of the result have that shape."""
+    z = [jnp.where(a, x, 0.0) for x, a in zip(values, valid, strict=True)]
+    exact = [a & (s == 0) for s, a in zip(variances, valid, strict=True)]
+    noisy = [a & ~e for a, e in zip(valid, exact, strict=True)]
+    w = [
+        jnp.where(nz, jnp.where(s > 0, 1.0 / jnp.where(nz, s, 1.0), jnp.nan), 0.0)
+        for s, nz in zip(variances, noisy, strict=True)
+    ]
+    add = operator.add
+    w_sum = fold(add, w)
+    n_exact = fold(add, [e.astype(jnp.int32) for e in exact])
+    x_wls = fold(add, [wi * zi for wi, zi in zip(w, z, strict=True)]) / jnp.where(
+        w_sum > 0, w_sum, 1.0
+    )
+    x_exact = fold(add, [jnp.where(e, zi, 0.0) for e, zi in zip(exact, z, strict=True)])
+    x_exact = x_exact / jnp.maximum(n_exact, 1).astype(z[0].dtype)
+    has_exact = n_exact > 0
+    x_hat = jnp.where(has_exact, x_exact, x_wls)
+    d = fold(
+        add,
+        [
+            jnp.where(nz, wi * (zi - x_hat) ** 2, 0.0)
+            for nz, wi, zi in zip(noisy, w, z, strict=True)
+        ],
+    )
+    hi = fold(jnp.maximum, [jnp.where(e, zi, -jnp.inf) for e, zi in zip(exact, z, strict=True)])
+    lo = fold(jnp.minimum, [jnp.where(e, zi, jnp.inf) for e, zi in zip(exact, z, strict=True)])
+    scale = fold(
+        jnp.maximum, [jnp.where(e, jnp.abs(zi), 0.0) for e, zi in zip(exact, z, strict=True)]
+    )
+    tol = 64 * jnp.finfo(z[0].dtype).eps * jnp.maximum(scale, 1.0)
+    conflict = (n_exact >= 2) & ~(hi - lo <= tol)  # a NaN spread conflicts
+    d = jnp.where(conflict | jnp.isnan(d), jnp.inf, d)
+    var_hat = jnp.where(
+        has_exact, 0.0, jnp.where(w_sum > 0, 1.0 / jnp.where(w_sum > 0, w_sum, 1.0), jnp.inf)
+    )
+    dof = jnp.maximum(fold(add, [a.astype(jnp.int32) for a in valid]) - 1, 0)
+    return NodeFit(x_hat, var_hat.astype(z[0].dtype), d, dof)
 
 
 def parity(H: Array, values: Array, variances: Array, valid: Array) -> ParityFit:

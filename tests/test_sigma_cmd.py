@@ -260,7 +260,7 @@ def test_cli_passes_the_command_sigmas(monkeypatch, tmp_path, capsys):
 
         return study
 
-    monkeypatch.setattr(cli, "_study", fake)
+    monkeypatch.setattr(cli, "study", fake)
     monkeypatch.setattr("scs_jax.jaxconfig.configure", lambda *a, **k: None)
     argv = ["reproduce", "fig22", "--out", str(tmp_path), "--sigma-cmd-model", "0.06"]
     assert cli.main(argv) == 0

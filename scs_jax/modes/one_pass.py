@@ -265,10 +265,7 @@ class OnePass(AbstractMode):
             sub = readings, params
             if rows.size != n:
                 sub = jax.tree.map(lambda a, rows=rows: a[rows], sub)
-            if self.method == "unrolled":  # [B, n_candidates]
-                consistent[rows] = _blockwise(kernel, *sub, size, place)
-            else:  # the family kernel: [n_candidates, B]
-                consistent[rows] = _blockwise(kernel, *sub, size, place, axis=1).T
+            consistent[rows] = _blockwise(kernel, *sub, size, place)
         return consistent
 
 
