@@ -263,7 +263,9 @@ def main(argv=None) -> dict:
                 head,
             )
         )
-    # Compile once: a rebuilt model and a new batch size reuse the compiled kernels.
+    # Compile once: a rebuilt model and a new batch size reuse the compiled kernels
+    # (the model's kernels compiled again first: the rows above cleared the caches).
+    jax.block_until_ready(diagnose(model, r32, pfa=pfa).suspects)
     t0 = time.perf_counter()
     jax.block_until_ready(diagnose(spacecraft_model(p), r32, pfa=pfa).suspects)
     rebuilt_s = time.perf_counter() - t0

@@ -231,12 +231,13 @@ def isolate(
     (rej,) = _tests(prog, flat, test, table, fit=False)
     rej = jnp.concatenate([rej, jnp.zeros((1, batch), bool)])  # the padding test
     nominal = rej[iso.nominal]  # [n_nodes, B]
-    # A single's verdict: its own nodes' rejects, or a nominal reject elsewhere. As two
-    # small 0/1 matrix products (counts exact in float32): XLA:CPU gathers elementwise.
-    own = _count(rej, iso.base_tests, rej.shape[0]) > 0
+    # A single's verdict: its own nodes' rejects, or a nominal reject elsewhere: row
+    # gathers folded over a base's (few) tests. (0/1 matrix products over all tests
+    # were 4 ms per block with pairs' ~1,000 tests.)
+    own = _any(rej, iso.base_tests)
     nominal_x = jnp.concatenate([nominal, jnp.zeros((1, batch), bool)])
-    mine = _count(nominal_x, iso.base_nodes, nominal_x.shape[0])
-    n_nominal = jnp.sum(nominal, axis=0, dtype=jnp.float32)
+    mine = _sum(nominal_x, iso.base_nodes)  # base nodes are distinct, padding False
+    n_nominal = jnp.sum(nominal, axis=0, dtype=jnp.int32)
     bad = own | (n_nominal[None] > mine)
     if iso.pair_a.shape[0]:
         bad = jnp.concatenate([bad, _pairs(iso, rej, nominal, n_nodes)])
@@ -244,12 +245,13 @@ def isolate(
     return ~bad[iso.rows].T
 
 
-def _count(flags: Array, rows: Array, n: int) -> Array:
-    """[m, B] float32: how many of flags[rows[i, :]] are set, for rows [m, K] of distinct
-    indices (padding: a row of flags that is all False)."""
-    w = jnp.zeros((rows.shape[0], n), jnp.float32)
-    w = w.at[jnp.arange(rows.shape[0])[:, None], rows].set(1.0)
-    return w @ flags.astype(jnp.float32)
+def _sum(flags: Array, rows: Array) -> Array:
+    """[m, B] int32: how many of flags[rows[i, :]] are set, for rows [m, K] (a chain of
+    adds, no reduce)."""
+    out = flags[rows[:, 0]].astype(jnp.int32)
+    for k in range(1, rows.shape[1]):
+        out = out + flags[rows[:, k]].astype(jnp.int32)
+    return out
 
 
 def _any(rej: Array, tests: Array) -> Array:
