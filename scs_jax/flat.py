@@ -56,8 +56,10 @@ def _best(flat: Flat, rows: Array):
     def gather(c):
         # One gather per plane: a gather of [3, ...] slabs compiles to an elementwise
         # gather plus a transpose on XLA:CPU (1.3-1.6x slower isolation, measured).
+        # Indexed as flat[0, r], not flat[0][r]: inside a scan the plane slice was
+        # copied every level (a 99-gain chain's detection 4.9 -> 35 us per trial).
         r = rows[..., c]
-        return flat[0][r], flat[1][r], flat[2][r] > 0
+        return flat[0, r], flat[1, r], flat[2, r] > 0
 
     m, v, a = gather(0)
     for c in range(1, rows.shape[-1]):
