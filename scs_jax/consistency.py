@@ -108,6 +108,12 @@ def _range_columns(values, valid) -> tuple[Array, Array]:
     return jnp.where(count >= 2, jnp.where(jnp.isnan(spread), jnp.inf, spread), 0.0), count
 
 
+def _percent(rng: Array, mean: Array) -> Array:
+    """100 · range / |mean|; a zero mean is rejected iff the range is > 0."""
+    safe = jnp.where(mean > 0, mean, 1.0)
+    return jnp.where(mean > 0, 100 * rng / safe, jnp.where(rng > 0, jnp.inf, 0.0))
+
+
 def _dof(valid: Array) -> Array:
     return jnp.maximum(jnp.sum(valid, dtype=jnp.int32) - 1, 0)
 
@@ -153,9 +159,7 @@ class Percent(AbstractConsistencyTest):
         rng = _range(values, valid)
         n = jnp.maximum(jnp.sum(valid), 1).astype(rng.dtype)
         mean = jnp.abs(jnp.sum(jnp.where(valid, values, 0.0)) / n)
-        safe = jnp.where(mean > 0, mean, 1.0)
-        pct = jnp.where(mean > 0, 100 * rng / safe, jnp.where(rng > 0, jnp.inf, 0.0))
-        return pct, _dof(valid)
+        return _percent(rng, mean), _dof(valid)
 
     def statistic_columns(self, values, variances, valid):
         rng, count = _range_columns(values, valid)
@@ -163,9 +167,7 @@ class Percent(AbstractConsistencyTest):
             operator.add, [jnp.where(a, x, 0.0) for x, a in zip(values, valid, strict=True)]
         )
         mean = jnp.abs(total / jnp.maximum(count, 1).astype(rng.dtype))
-        safe = jnp.where(mean > 0, mean, 1.0)
-        pct = jnp.where(mean > 0, 100 * rng / safe, jnp.where(rng > 0, jnp.inf, 0.0))
-        return pct, jnp.maximum(count - 1, 0)
+        return _percent(rng, mean), jnp.maximum(count - 1, 0)
 
     def threshold(self, dof):
         return jnp.asarray(self.threshold_value)
