@@ -14,6 +14,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.stats
 from jax import Array
 
 from .consistency import AbstractConsistencyTest, ChiSquare
@@ -60,6 +61,18 @@ def _value_key(tree):
     return treedef, tuple(key)
 
 
+def _chi2_table(pfa, wide, dtype, max_dof: int, n_tests: int) -> Array:
+    """A concrete ChiSquare's table on the host (`scipy.stats.chi2.isf`): the JAX inverse
+    CDF costs ~1 s of compile at a process's first diagnosis. P(FA) is first rounded to
+    `wide` (JAX's default precision, as the kernel would hold it); one below its tiny
+    gives +inf, one that rounds to 1 gives 0, as the kernel does."""
+    p = np.asarray(pfa, wide).astype(np.float64).reshape(1, -1)
+    dofs = np.arange(1, max(max_dof, 1) + 1, dtype=np.float64)[:, None]
+    with np.errstate(all="ignore"):
+        t = np.where(p < np.finfo(wide).tiny, np.inf, scipy.stats.chi2.isf(p, dofs))
+    return jax.device_put(np.broadcast_to(t, (dofs.shape[0], n_tests)).astype(dtype))
+
+
 def _thresholds(model, test, dtype, max_dof: int, n_tests: int) -> Array:
     """`modes.threshold_table` (same values), cached by the test's values."""
     key = _value_key(test)
@@ -72,7 +85,11 @@ def _thresholds(model, test, dtype, max_dof: int, n_tests: int) -> Array:
     if hit is None:
         if len(_TABLES) >= _TABLES_MAX:
             _TABLES.pop(next(iter(_TABLES)))
-        hit = _TABLES[key] = _threshold_kernel(test, jnp.dtype(dtype), max_dof, n_tests)
+        if type(test).threshold is ChiSquare.threshold:
+            hit = _chi2_table(test.pfa, wide, jnp.dtype(dtype), max_dof, n_tests)
+        else:
+            hit = _threshold_kernel(test, jnp.dtype(dtype), max_dof, n_tests)
+        _TABLES[key] = hit
     return hit
 
 
@@ -143,7 +160,8 @@ def _numbers(v, where: str) -> Array:
             f"{where} must be real numbers (float32 or float64; NaN = missing where that "
             f"is allowed); got dtype {np.dtype(v.dtype).name}."
         )
-    return jnp.asarray(v)
+    # device_put, not jnp.asarray: that compiles an identity kernel per new shape.
+    return v if isinstance(v, jax.Array) else jax.device_put(v)
 
 
 def _as_readings(model: CompiledModel, readings) -> Array:

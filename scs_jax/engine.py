@@ -14,7 +14,6 @@ from typing import Any
 
 import equinox as eqx
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
@@ -204,10 +203,11 @@ def diagnose(
             carry=found.carry,
         )
     suspects &= detected[:, None]
+    # device_put, not jnp.asarray: that compiles an identity kernel per batch size.
     return Diagnosis(
-        jnp.asarray(detected),
-        jnp.asarray(suspects),
-        jnp.asarray(np.any(suspects, axis=-1)),
+        jax.device_put(detected),
+        jax.device_put(suspects),
+        jax.device_put(np.any(suspects, axis=-1)),
         found.tests,
         names,
         mode.test_names(model),

@@ -24,7 +24,6 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from .families import Families
@@ -93,8 +92,11 @@ class Program(NamedTuple):
 
 
 def to_device(tree):
-    """The tables as device arrays (ints and tuples stay: they are the static part)."""
-    return jax.tree.map(lambda x: jnp.asarray(x) if isinstance(x, np.ndarray) else x, tree)
+    """The tables as device arrays (ints and tuples stay: they are the static part).
+
+    `jax.device_put`, not `jnp.asarray`: the latter compiles an identity kernel per new
+    shape (~15 ms each; ~1 s for the spacecraft's tables)."""
+    return jax.tree.map(lambda x: jax.device_put(x) if isinstance(x, np.ndarray) else x, tree)
 
 
 def _build(model: CompiledModel, fams: Families, units: Sequence[Unit], min_slots: Sequence[int]):

@@ -221,7 +221,7 @@ class OnePass(AbstractMode):
             # The kernel returns [n_nodes, block]: transposing on the host is cheaper
             # than in XLA:CPU (a bool transpose there cost ~1 ms per 4096 trials).
             outs = _blockwise(kernel, readings, params, size, place, axis=1)
-            nodes = NodeStats(*(jnp.asarray(x.T) for x in outs))
+            nodes = NodeStats(*(jax.device_put(x.T) for x in outs))
         return Detection(nodes, nodes.estimate, None)
 
     def isolate(self, model, readings, params, masks, test, table, *, chunk, place, carry=None):
@@ -350,7 +350,8 @@ def _kernel_args(model, dtype):
 
     def build():
         fams = families(model, dtype)
-        return fams, fams.kinds, to_device(fams.fields), jnp.asarray(model.sensor_sigma, dtype)
+        sigma = jax.device_put(np.asarray(model.sensor_sigma, jnp.dtype(dtype)))
+        return fams, fams.kinds, to_device(fams.fields), sigma
 
     return _cached(model, ("args", jnp.dtype(dtype)), build)
 
