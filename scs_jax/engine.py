@@ -153,7 +153,10 @@ def diagnose(
         candidates: "singles", "pairs", or a list of names / tuples of names.
         params: per-trial component fields, {component: {field: [batch, ...]}}.
         compact: isolate only the detected trials (gathered; identical results, since
-            an undetected trial has no suspects). False isolates every trial.
+            an undetected trial has no suspects) where that saves work: the one-pass
+            planned kernels detect and isolate every trial in one kernel when the
+            candidates compose no pairs (one compile; isolation there costs about a
+            detection per trial), and compact with pairs. False isolates every trial.
         chunk: trials per isolation call (fixed, so isolation compiles once); default
             256 for "vmap", 4096 for "unrolled", per program for "planned" (4096, fewer
             when its [rows, trials] values would pass 8M), the global mode's own otherwise.
@@ -183,25 +186,33 @@ def diagnose(
     table = _table(model, test, mode, readings.dtype)
     place = (lambda t: t) if devices is None else (lambda t: shard_trials(t, devices))
     shape = (id(model), mode.name, readings.shape, readings.dtype.name)
-    with notices.compiling((*shape, "detect"), "the detection kernel for this model"):
-        found = mode.detect(model, readings, p, test, table, place)
-    # Bookkeeping on the host (NumPy): jnp here would compile per batch size.
-    detected = np.any(np.asarray(found.tests.reject), axis=-1)
-    which = np.flatnonzero(detected) if compact else np.arange(readings.shape[0])
-    with notices.compiling((*shape, masks.shape, chunk), "the isolation kernel for this model"):
-        suspects = isolate_rows(
-            mode,
-            model,
-            readings,
-            p,
-            masks,
-            test,
-            table,
-            which,
-            chunk=chunk,
-            place=place,
-            carry=found.carry,
+    with notices.compiling((*shape, masks.shape, chunk, "both"), "the diagnosis kernel"):
+        both = mode.detect_and_isolate(
+            model, readings, p, masks, test, table, chunk=chunk, place=place, every=not compact
         )
+    if both is not None:
+        found, suspects = both
+        detected = np.any(np.asarray(found.tests.reject), axis=-1)
+    else:
+        with notices.compiling((*shape, "detect"), "the detection kernel for this model"):
+            found = mode.detect(model, readings, p, test, table, place)
+        # Bookkeeping on the host (NumPy): jnp here would compile per batch size.
+        detected = np.any(np.asarray(found.tests.reject), axis=-1)
+        which = np.flatnonzero(detected) if compact else np.arange(readings.shape[0])
+        with notices.compiling((*shape, masks.shape, chunk), "the isolation kernel for this model"):
+            suspects = isolate_rows(
+                mode,
+                model,
+                readings,
+                p,
+                masks,
+                test,
+                table,
+                which,
+                chunk=chunk,
+                place=place,
+                carry=found.carry,
+            )
     suspects &= detected[:, None]
     # device_put, not jnp.asarray: that compiles an identity kernel per batch size.
     return Diagnosis(

@@ -6,12 +6,17 @@ relation for all of them (vmap over items and trials) and scatters the outputs. 
 semantics are `modes.one_pass.propagate` / `check`, value for value.
 
 The kernels take only arrays, kinds and tables, never the model object: a rebuilt
-model with the same kinds and structure reuses the compiled kernels.
+model with the same kinds and structure reuses the compiled kernels. `run` calls them
+jitted, with the per-model arguments split into arrays and a static part once
+(`fixed`), not per call as `eqx.filter_jit` does (~1.3 ms a call on the spacecraft's
+~160 table leaves, as much as a 500-trial block's work).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import functools
+from collections.abc import Callable, Mapping
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -24,7 +29,7 @@ from .families import Kind
 from .parity import node_wls_columns
 from .program import Isolation, Program
 
-__all__ = ["detect", "isolate"]
+__all__ = ["Fixed", "detect", "detect_isolate", "fixed", "isolate", "run"]
 
 # mean, variance, available (1.0 / 0.0): [3, rows, B]. One array, not three: XLA
 # updates a single loop-carried array in place, but copied three of them every level.
@@ -122,13 +127,14 @@ def _trial_fields(fields, params, index: TrialIndex, batch: int):
     return fields, {k: frozenset(v) for k, v in trial.items()}
 
 
-def _tests(prog: Program, flat: Flat, test: AbstractConsistencyTest, table: Array, fit: bool):
-    """Every node test of the program, in its order: reject (, statistic, dof, thr,
-    estimate, variance) [n_tests, B]."""
+def _tests(prog: Program, flat: Flat, test: AbstractConsistencyTest, table: Array):
+    """Every node test of the program, in its order: reject [n_tests, B]; and of the
+    `Tests.fit` buckets (numbered first), (statistic, dof, thr, estimate, variance)
+    [n_fit, B] (empty tuple if none)."""
     mean, var, ok = flat[0], flat[1], flat[2] > 0
     batch = mean.shape[1]
 
-    def bucket(rows, node):  # rows [T, w], node [T] -> outputs [T, B]
+    def bucket(rows, node, fit):  # rows [T, w], node [T] -> outputs [T, B]
         # A node's w values as w arrays [T, B]: the statistic's sums become elementwise
         # folds that XLA fuses into one loop (a reduction per sum over [T, w, B] was
         # most of the tests' time).
@@ -147,23 +153,28 @@ def _tests(prog: Program, flat: Flat, test: AbstractConsistencyTest, table: Arra
             res += (stat, dof, thr, wls.estimate, wls.variance)
         return res
 
-    outs = []
+    rejects, fits = [], []
     for t in prog.tests:
         n, w = t.rows.shape
         # Tiles of tests small enough that their [tile, w, B] values stay in cache:
         # the statistic's reductions are separate loops over them.
         tile = max(1, min(n, TILE_VALUES // (w * batch)))
         if tile >= n:
-            outs.append(bucket(t.rows, t.node))
+            res = bucket(t.rows, t.node, t.fit)
         else:
             pad = -n % tile
             rows = jnp.concatenate([t.rows, jnp.broadcast_to(t.rows[:1], (pad, w))])
             node = jnp.concatenate([t.node, jnp.broadcast_to(t.node[:1], (pad,))])
             res = jax.lax.map(
-                lambda rn: bucket(*rn), (rows.reshape(-1, tile, w), node.reshape(-1, tile))
+                lambda rn, fit=t.fit: bucket(*rn, fit),
+                (rows.reshape(-1, tile, w), node.reshape(-1, tile)),
             )
-            outs.append(tuple(r.reshape(-1, batch)[:n] for r in res))
-    return tuple(jnp.concatenate(col) for col in zip(*outs, strict=True))
+            res = tuple(r.reshape(-1, batch)[:n] for r in res)
+        rejects.append(res[0])
+        if t.fit:
+            fits.append(res[1:])
+    fit = tuple(jnp.concatenate(col) for col in zip(*fits, strict=True))
+    return jnp.concatenate(rejects), fit
 
 
 TILE_VALUES = 1 << 14  # values per tile of node tests (x 9 bytes: ~300 kB)
@@ -176,7 +187,6 @@ def _values(prog: Program, kinds, fields, sigma, readings, params, index) -> Fla
     return _propagate(prog, kinds, fields, trial, start)
 
 
-@eqx.filter_jit
 def detect(
     prog: Program,
     kinds: tuple[Kind, ...],
@@ -194,10 +204,17 @@ def detect(
 
     prog: `program.detection_program`; fields: per kind {field: [n_members, ...]}.
     """
-    batch = readings.shape[0]
     flat = _values(prog, kinds, fields, sigma, readings, params, index)
-    rej, stat, dof, thr, est, var = _tests(prog, flat, test, table, fit=True)
-    node = prog.test_node
+    rej, fit = _tests(prog, flat, test, table)
+    return _node_stats(prog, rej, fit, table, n_nodes)
+
+
+def _node_stats(prog: Program, rej: Array, fit: tuple, table: Array, n_nodes: int):
+    """NodeStats fields [n_nodes, B] from the fit tests (one per node with a value)."""
+    stat, dof, thr, est, var = fit
+    rej = rej[: stat.shape[0]]
+    batch = rej.shape[1]
+    node = prog.test_node[: stat.shape[0]]
 
     def fill(value, default):
         full = jnp.broadcast_to(jnp.asarray(default, value.dtype), (n_nodes, batch))
@@ -214,7 +231,6 @@ def detect(
     )
 
 
-@eqx.filter_jit
 def isolate(
     iso: Isolation,
     kinds: tuple[Kind, ...],
@@ -228,9 +244,37 @@ def isolate(
     n_nodes: int,
 ) -> Array:
     """[B, n_candidates] bool: every node consistent under that candidate."""
-    prog, batch = iso.program, readings.shape[0]
-    flat = _values(prog, kinds, fields, sigma, readings, params, index)
-    (rej,) = _tests(prog, flat, test, table, fit=False)
+    flat = _values(iso.program, kinds, fields, sigma, readings, params, index)
+    rej, _ = _tests(iso.program, flat, test, table)
+    return _consistent(iso, rej, n_nodes)
+
+
+def detect_isolate(
+    iso: Isolation,
+    kinds: tuple[Kind, ...],
+    fields,
+    sigma: Array,
+    readings: Array,
+    params,
+    index: TrialIndex,
+    test: AbstractConsistencyTest,
+    table: Array,
+    n_nodes: int,
+) -> tuple[tuple[Array, ...], Array]:
+    """`detect` and `isolate` in one kernel (one compile, unit 0 computed once):
+    (NodeStats fields [B, n_nodes], [B, n_candidates] bool). iso: an isolation program
+    built with detect=True."""
+    flat = _values(iso.program, kinds, fields, sigma, readings, params, index)
+    rej, fit = _tests(iso.program, flat, test, table)
+    # Trials first: on blocks that stay in cache XLA's transposes cost less than the
+    # host's strided copies.
+    stats = tuple(x.T for x in _node_stats(iso.program, rej, fit, table, n_nodes))
+    return stats, _consistent(iso, rej, n_nodes)
+
+
+def _consistent(iso: Isolation, rej: Array, n_nodes: int) -> Array:
+    """[B, n_candidates] bool from the program's rejects [n_tests, B]."""
+    batch = rej.shape[1]
     rej = jnp.concatenate([rej, jnp.zeros((1, batch), bool)])  # the padding test
     nominal = rej[iso.nominal]  # [n_nodes, B]
     # A single's verdict: its own nodes' rejects, or a nominal reject elsewhere: row
@@ -300,3 +344,102 @@ def _pairs(iso: Isolation, rej, nominal, n_nodes) -> Array:
     if iso.joint.shape[0]:
         pair_bad = pair_bad.at[iso.joint].set(pair_bad[iso.joint] | _any(rej, iso.joint_tests))
     return pair_bad
+
+
+# --- Calling the kernels: the per-model arguments split once.
+
+
+class _Static:
+    """A pytree's structure and non-array leaves: hashable and compared by value (a
+    rebuilt model's equal tables hit the same compiled kernel), its hash computed once."""
+
+    __slots__ = ("_hash", "leaves", "treedef")
+
+    def __init__(self, treedef, leaves: tuple):
+        self.treedef, self.leaves = treedef, leaves
+        self._hash = hash((treedef, leaves))
+
+    def __hash__(self) -> int:
+        return self._hash
+
+    def __eq__(self, other) -> bool:
+        return self is other or (
+            isinstance(other, _Static)
+            and self._hash == other._hash
+            and self.treedef == other.treedef
+            and self.leaves == other.leaves
+        )
+
+
+def _split(tree) -> tuple[list, _Static]:
+    leaves, treedef = jax.tree.flatten(tree)
+    arrays = [x if eqx.is_array(x) else None for x in leaves]
+    return arrays, _Static(treedef, tuple(None if eqx.is_array(x) else x for x in leaves))
+
+
+def _join(arrays, static: _Static):
+    leaves = [a if s is None else s for a, s in zip(arrays, static.leaves, strict=True)]
+    return jax.tree.unflatten(static.treedef, leaves)
+
+
+class _Slot(NamedTuple):
+    """Where a packed array leaf lies: `Fixed.arrays[dtype][offset : offset + size]`."""
+
+    dtype: str
+    offset: int
+    shape: tuple[int, ...]
+
+
+class Fixed(NamedTuple):
+    """A kernel's per-model arguments (program, kinds, fields, sigma, trial index,
+    n_nodes): array leaves packed into one flat device array per dtype, the rest (and
+    the `_Slot` of each array) static. A handful of arguments instead of ~160: each
+    argument costs the dispatch a few µs."""
+
+    arrays: dict
+    static: _Static
+
+
+def fixed(prog, kinds, fields, sigma, index: TrialIndex, n_nodes: int) -> Fixed:
+    """The per-model arguments of `detect` / `isolate` / `detect_isolate`, packed once."""
+    leaves, treedef = jax.tree.flatten((prog, kinds, fields, sigma, index, n_nodes))
+    packs: dict[str, list[np.ndarray]] = {}
+    static = []
+    for x in leaves:
+        if not eqx.is_array(x):
+            static.append(x)
+            continue
+        a = np.asarray(x)
+        parts = packs.setdefault(a.dtype.str, [])
+        static.append(_Slot(a.dtype.str, sum(p.size for p in parts), a.shape))
+        parts.append(a.ravel())
+    arrays = {k: jax.device_put(np.concatenate(v)) for k, v in packs.items()}
+    return Fixed(arrays, _Static(treedef, tuple(static)))
+
+
+def _unpack(arrays: dict, static: _Static):
+    def leaf(s):
+        if not isinstance(s, _Slot):
+            return s
+        size = int(np.prod(s.shape))
+        return arrays[s.dtype][s.offset : s.offset + size].reshape(s.shape)
+
+    return jax.tree.unflatten(static.treedef, [leaf(s) for s in static.leaves])
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+def _jitted(fn, fixed_static, test_static, fixed_arrays, test_arrays, readings, params, table):
+    prog, kinds, fields, sigma, index, n_nodes = _unpack(fixed_arrays, fixed_static)
+    test = _join(test_arrays, test_static)
+    return fn(prog, kinds, fields, sigma, readings, params, index, test, table, n_nodes)
+
+
+def run(fn: Callable, fix: Fixed, readings, params, test: AbstractConsistencyTest, table):
+    """fn (`detect`, `isolate` or `detect_isolate`) jitted on a block of trials."""
+    test_arrays, test_static = _split(test)
+    return _jitted(fn, fix.static, test_static, fix.arrays, test_arrays, readings, params, table)
+
+
+def cache_size() -> int:
+    """Compiled family kernels in this process (for tests of recompilation)."""
+    return _jitted._cache_size()

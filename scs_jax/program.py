@@ -64,10 +64,13 @@ class Steps(NamedTuple):
 
 
 class Tests(NamedTuple):
-    """Node tests of one width: rows [T, width] of values, node [T] (threshold column)."""
+    """Node tests of one width: rows [T, width] of values, node [T] (threshold column).
+    fit: the kernel also returns their statistic, dof, threshold and WLS fit (detection's
+    outputs); such buckets are numbered first."""
 
     rows: np.ndarray
     node: np.ndarray
+    fit: bool = True
 
 
 class Program(NamedTuple):
@@ -215,12 +218,14 @@ def _segments(items, fams: Families, dummy_row: int, trash_row: int):
     return tuple(segments)
 
 
-def _program(model, fams, units, min_slots) -> Program:
+def _program(model, fams, units, min_slots, fit=(0,)) -> Program:
+    """fit: the units whose tests also give detection's outputs (`Tests.fit`)."""
     n_rows, items, tests, unit_tests, (dummy_row, trash_row) = _build(model, fams, units, min_slots)
-    by_width: dict[int, list[int]] = {}
-    for i, (_, _, r) in enumerate(tests):
-        by_width.setdefault(len(r), []).append(i)
-    # Tests are numbered in bucket order (by width): the kernels concatenate the buckets.
+    by_width: dict[tuple[bool, int], list[int]] = {}
+    for i, (u, _, r) in enumerate(tests):
+        by_width.setdefault((u not in fit, len(r)), []).append(i)
+    # Tests are numbered in bucket order (fit first, then by width): the kernels
+    # concatenate the buckets.
     order = [i for _, idx in sorted(by_width.items()) for i in idx]
     position = np.empty(len(tests), np.int64)
     position[order] = np.arange(len(tests))
@@ -228,8 +233,9 @@ def _program(model, fams, units, min_slots) -> Program:
         Tests(
             np.array([tests[i][2] for i in idx], np.int32).reshape(len(idx), w),
             np.array([tests[i][1] for i in idx], np.int32),
+            not rest,
         )
-        for w, idx in sorted(by_width.items())
+        for (rest, w), idx in sorted(by_width.items())
     )
     return Program(
         n_rows,
@@ -277,8 +283,12 @@ def _padded(lists, fill) -> np.ndarray:
     return out
 
 
-def isolation_program(model: CompiledModel, fams: Families, sched: Schedule) -> Isolation:
-    """Units for a planned schedule (`scs_jax.planned.schedule`)."""
+def isolation_program(
+    model: CompiledModel, fams: Families, sched: Schedule, detect: bool = False
+) -> Isolation:
+    """Units for a planned schedule (`scs_jax.planned.schedule`). detect: unit 0 is also
+    the detection (every node with a value tested, `Tests.fit`), for one kernel that
+    detects and isolates."""
     everything = tuple(range(len(model.relations)))
     units = [Unit(frozenset(), everything, tuple(range(model.n_nodes)), ())]
     for b in sched.bases:
@@ -288,7 +298,8 @@ def isolation_program(model: CompiledModel, fams: Families, sched: Schedule) -> 
         c = sched.composed[k]
         off = frozenset(sched.bases[c.a].suspended) | frozenset(sched.bases[c.b].suspended)
         units.append(Unit(off, c.relations, c.nodes, (1 + c.a, 1 + c.b, 0)))
-    prog = _program(model, fams, units, [2] * len(units))
+    min_slots = [1 if detect else 2] + [2] * (len(units) - 1)
+    prog = _program(model, fams, units, min_slots, fit=(0,) if detect else ())
     n_tests, nb = prog.n_tests, len(sched.bases)
     nominal = np.full(model.n_nodes, n_tests, np.int32)
     for t in prog.unit_tests[0]:

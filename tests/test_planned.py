@@ -133,9 +133,9 @@ def test_auto_runs_the_planned_family_kernel_and_equals_the_unrolled_and_vmap_on
 def test_family_kernels_compile_once_per_model_whatever_the_batch_size():
     model = adder_gains(sigma=0.1)
     rng = np.random.default_rng(2)
-    before = (flat.detect._cached._cache_size(), flat.isolate._cached._cache_size())
+    before = flat.cache_size()
     for n in (5, 300, 4097):
         r = adder_gains_readings(0.0).repeat(n, 0) + rng.normal(0, 0.1, (n, 5))
         engine.diagnose(model, r, pfa=0.01)
-    after = (flat.detect._cached._cache_size(), flat.isolate._cached._cache_size())
-    assert after[0] - before[0] <= 1 and after[1] - before[1] <= 1
+    # Singles: one kernel detects and isolates (`flat.detect_isolate`).
+    assert flat.cache_size() - before <= 1

@@ -109,6 +109,25 @@ class AbstractMode(eqx.Module):
         """[batch, n_masks] bool: every test consistent under that suspension mask.
         `carry`: the detection's carry of these trials (`Detection.carry.take`)."""
 
+    def detect_and_isolate(
+        self,
+        model: CompiledModel,
+        readings: Array,
+        params: Params,
+        masks: np.ndarray,
+        test: AbstractConsistencyTest,
+        table: Array,
+        *,
+        chunk: int | None,
+        place: Place,
+        every: bool,
+    ) -> tuple[Detection, np.ndarray] | None:
+        """(Detection, [batch, n_masks] consistent) of every trial at once, where the
+        mode has such a kernel and it pays (`every`: the caller isolates every trial
+        anyway); None: the driver runs `detect`, then `isolate` on the detected trials.
+        The default has none."""
+        return None
+
 
 def threshold_table(
     model: CompiledModel, test: AbstractConsistencyTest, dtype, max_dof=None, n_tests=None

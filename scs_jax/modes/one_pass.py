@@ -236,21 +236,8 @@ class OnePass(AbstractMode):
                 return _isolate(model, r, q, jmasks, test, table, size)
 
             return _blockwise(kernel, readings, params, size, place)
-        # Trials whose readings are all finite may use the smaller closures of
-        # `planned.plan(complete=True)`; the others need the general ones.
-        finite = np.all(np.isfinite(np.asarray(readings)), axis=1)
-        if finite.all() and not composes(masks):
-            # The complete-readings closures are never larger; the general schedule
-            # (O(n²) on a sensed chain) is not needed.
-            parts = [(np.arange(n), cached_schedule(model, masks, complete=True))]
-        else:
-            complete, general = best_schedule(model, masks)
-            parts = [(np.arange(n), general)]
-            if complete is not general and finite.any():
-                rows = np.arange(n)
-                parts = [(rows[finite], complete), (rows[~finite], general)]
         consistent = np.zeros((n, masks.shape[0]), dtype=bool)
-        for rows, sched in parts:
+        for rows, sched in _parts(model, readings, masks):
             if self.method == "unrolled":
                 size = _CHUNK["planned"] if chunk is None else int(chunk)
 
@@ -262,25 +249,84 @@ class OnePass(AbstractMode):
                 def kernel(r, q, sched=sched):
                     return _family_isolate(model, r, q, sched, test, table)
 
-            sub = readings, params
-            if rows.size != n:
-                sub = jax.tree.map(lambda a, rows=rows: a[rows], sub)
-            consistent[rows] = _blockwise(kernel, *sub, size, place)
+            consistent[rows] = _blockwise(kernel, *_take(rows, readings, params), size, place)
         return consistent
 
+    def detect_and_isolate(
+        self, model, readings, params, masks, test, table, *, chunk, place, every
+    ):
+        """Detection and isolation of every trial in one family kernel
+        (`flat.detect_isolate`: one compile, the unsuspended run computed once), where
+        isolating every trial is asked for (`every`) or costs about a detection: no
+        composed pairs (measured on the spacecraft, singles + groups: ~X; pairs, ~Y
+        detections per trial). None otherwise: the driver detects, then isolates the
+        detected trials."""
+        n = readings.shape[0]
+        if self.method not in ("auto", "planned") or not n or (not every and composes(masks)):
+            return None
+        nodes = None
+        consistent = np.zeros((n, masks.shape[0]), dtype=bool)
+        for rows, sched in _parts(model, readings, masks):
+            size = block_size(model, readings.dtype, sched, True) if chunk is None else int(chunk)
 
-def _blockwise(kernel, readings, params, size: int, place, axis: int = 0):
-    """kernel over fixed blocks of `size` trials (the last padded by repetition), so it
-    compiles once whatever the batch size; its outputs (trials on `axis`) joined as
-    NumPy arrays. Splitting, padding and joining happen on the host: on the device each
-    new batch size would compile its own slices."""
+            def kernel(r, q, sched=sched):
+                return _family_detect_isolate(model, r, q, sched, test, table)
+
+            found, ok = _blockwise(kernel, *_take(rows, readings, params), size, place)
+            if rows.size == n:
+                nodes, consistent = found, ok
+                break
+            if nodes is None:
+                nodes = [np.empty((n, *x.shape[1:]), x.dtype) for x in found]
+            consistent[rows] = ok
+            for dst, x in zip(nodes, found, strict=True):
+                dst[rows] = x
+        stats = NodeStats(*(jax.device_put(x) for x in nodes))
+        return Detection(stats, stats.estimate, None), consistent
+
+
+def _parts(model, readings, masks) -> list:
+    """[(trial rows, planned schedule)]: trials whose readings are all finite may use the
+    smaller closures of `planned.plan(complete=True)`; the others need the general ones."""
+    n = readings.shape[0]
+    finite = np.all(np.isfinite(np.asarray(readings)), axis=1)
+    if finite.all() and not composes(masks):
+        # The complete-readings closures are never larger; the general schedule
+        # (O(n²) on a sensed chain) is not needed.
+        return [(np.arange(n), cached_schedule(model, masks, complete=True))]
+    complete, general = best_schedule(model, masks)
+    if complete is not general and finite.any():
+        rows = np.arange(n)
+        return [(rows[finite], complete), (rows[~finite], general)]
+    return [(np.arange(n), general)]
+
+
+def _take(rows, readings, params):
+    """(readings, params) of the trials `rows` (all of them: unchanged)."""
+    if rows.size == readings.shape[0]:
+        return readings, params
+    return jax.tree.map(lambda a: np.asarray(a)[rows], (readings, params))
+
+
+def _dispatch(kernel, readings, params, size: int, place) -> list:
+    """[(start, m, outputs)]: kernel dispatched (asynchronously) on fixed blocks of `size`
+    trials, the last padded by repetition, so it compiles once whatever the batch size;
+    the first m trials of each block are real. Splitting and padding happen on the
+    host: on the device each new batch size would compile its own slices."""
     n = readings.shape[0]
     readings, params = jax.tree.map(np.asarray, (readings, params))
     outs = []
     for start in range(0, n, size):
         take = np.minimum(np.arange(start, start + size), n - 1)
         sub = jax.tree.map(lambda a, take=take: a[take], (readings, params))
-        outs.append(kernel(*place(sub)))
+        outs.append((start, min(size, n - start), kernel(*place(sub))))
+    return outs
+
+
+def _blockwise(kernel, readings, params, size: int, place, axis: int = 0):
+    """`_dispatch`'s outputs (trials on `axis`) joined as NumPy arrays."""
+    n = readings.shape[0]
+    outs = [o for _, _, o in _dispatch(kernel, readings, params, size, place)]
 
     def join(*parts):
         return np.concatenate([np.asarray(x) for x in parts], axis=axis)[
@@ -310,17 +356,17 @@ _CHUNK = {"vmap": 256, "planned": 4096}
 # Trials per family-kernel call: at most BLOCK, fewer when the program has many rows,
 # so that its [rows, block] values stay within BLOCK_VALUES (memory, cache).
 BLOCK = 4096
-BLOCK_VALUES = 1 << 23
+BLOCK_VALUES = 1 << 17
 
 
-def block_size(model, dtype, sched) -> int:
-    """Trials per family-kernel call for this model (and planned schedule): fixed per
-    program, so a new batch size never recompiles."""
+def block_size(model, dtype, sched, detect: bool = False) -> int:
+    """Trials per family-kernel call for this model (and planned schedule; `detect`: the
+    one that also detects): fixed per program, so a new batch size never recompiles."""
     fams = families(model, dtype)
     if sched is None:
         rows = _cached(model, ("detect",), lambda: to_device(detection_program(model, fams))).n_rows
     else:
-        rows = _iso_program(model, fams, sched).program.n_rows
+        rows = _iso_program(model, fams, sched, detect).program.n_rows
     size = BLOCK
     while size > 64 and size * rows > BLOCK_VALUES:
         size //= 2
@@ -356,9 +402,11 @@ def _kernel_args(model, dtype):
     return _cached(model, ("args", jnp.dtype(dtype)), build)
 
 
-def _iso_program(model, fams, sched):
+def _iso_program(model, fams, sched, detect: bool = False):
     return _cached(
-        model, ("isolate", sched), lambda: to_device(isolation_program(model, fams, sched))
+        model,
+        ("isolate", sched, detect),
+        lambda: to_device(isolation_program(model, fams, sched, detect)),
     )
 
 
@@ -386,19 +434,31 @@ def _trial_index(model, fams, params) -> tuple:
     return tuple(out)
 
 
+def _fixed(model, dtype, key, prog, index) -> flat.Fixed:
+    def build():
+        fams, kinds, fields, sigma = _kernel_args(model, dtype)
+        return flat.fixed(prog, kinds, fields, sigma, index, model.n_nodes)
+
+    return _cached(model, ("fixed", jnp.dtype(dtype), key, index), build)
+
+
 def _family_detect(model, readings, params, test, table):
-    fams, kinds, fields, sigma = _kernel_args(model, readings.dtype)
+    fams = _kernel_args(model, readings.dtype)[0]
     prog = _cached(model, ("detect",), lambda: to_device(detection_program(model, fams)))
-    index = _trial_index(model, fams, params)
-    return flat.detect(
-        prog, kinds, fields, sigma, readings, params, index, test, table, model.n_nodes
-    )
+    fix = _fixed(model, readings.dtype, ("detect",), prog, _trial_index(model, fams, params))
+    return flat.run(flat.detect, fix, readings, params, test, table)
 
 
 def _family_isolate(model, readings, params, sched, test, table):
-    fams, kinds, fields, sigma = _kernel_args(model, readings.dtype)
+    fams = _kernel_args(model, readings.dtype)[0]
     iso = _iso_program(model, fams, sched)
+    fix = _fixed(model, readings.dtype, ("isolate", sched), iso, _trial_index(model, fams, params))
+    return flat.run(flat.isolate, fix, readings, params, test, table)
+
+
+def _family_detect_isolate(model, readings, params, sched, test, table):
+    fams = _kernel_args(model, readings.dtype)[0]
+    iso = _iso_program(model, fams, sched, True)
     index = _trial_index(model, fams, params)
-    return flat.isolate(
-        iso, kinds, fields, sigma, readings, params, index, test, table, model.n_nodes
-    )
+    fix = _fixed(model, readings.dtype, ("both", sched), iso, index)
+    return flat.run(flat.detect_isolate, fix, readings, params, test, table)
