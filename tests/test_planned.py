@@ -139,3 +139,56 @@ def test_family_kernels_compile_once_per_model_whatever_the_batch_size():
         engine.diagnose(model, r, pfa=0.01)
     # Singles: one kernel detects and isolates (`flat.detect_isolate`).
     assert flat.cache_size() - before <= 1
+
+
+@pytest.mark.parametrize("topology, candidates", [(1, "singles"), (6, "pairs")])
+def test_one_kernel_that_detects_and_isolates_equals_the_two_kernels(topology, candidates):
+    # `flat.detect_isolate` runs the isolation program whose unit 0 is the detection;
+    # random models with NaNs (two schedules), per-trial params and per-node P(FA).
+    case = random_case(topology, 1, batch=200)
+    if case.loop:
+        pytest.skip(case.loop)
+    model = case.declared.build()
+    test = ChiSquare(jnp.asarray(case.pfa))
+    r = jnp.asarray(case.readings)
+    table = engine.threshold_table(model, test, r.dtype)
+    params = engine._validate_params(model, case.params, r.shape[0])
+    _, masks = candidate_masks(model, candidates)
+    mode, place = one_pass.OnePass(), lambda t: t
+    want = mode.detect(model, r, params, test, table, place).tests
+    want_ok = mode.isolate(model, r, params, masks, test, table, chunk=None, place=place)
+    found, ok = mode.detect_and_isolate(
+        model, r, params, masks, test, table, chunk=None, place=place, every=True
+    )
+    assert np.isnan(case.readings).any() and 0 < int(np.sum(want.reject)) < want.reject.size
+    np.testing.assert_array_equal(ok, want_ok)
+    for name, a, b in zip(want._fields, want, found.tests, strict=True):
+        if name in ("reject", "dof", "threshold"):
+            np.testing.assert_array_equal(np.asarray(b), np.asarray(a), err_msg=name)
+        else:
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), 1e-12, 1e-12, err_msg=name)
+
+
+def test_diagnose_detects_and_isolates_in_one_kernel_without_pairs_only(monkeypatch):
+    # Pairs compact (isolating an undetected trial costs many detections); compact=False
+    # isolates every trial, so the one kernel serves pairs too. Same diagnoses.
+    model = adder_gains(sigma=0.1)
+    rng = np.random.default_rng(3)
+    r = adder_gains_readings(10.0).repeat(300, 0) + rng.normal(0, 0.1, (300, 5))
+    r[rng.random(300) < 0.1, 4] += 1.0
+    r[rng.random(300) < 0.1, 2] = np.nan
+    calls = []
+    real = one_pass._family_detect_isolate
+    monkeypatch.setattr(one_pass, "_family_detect_isolate", lambda *a: calls.append(1) or real(*a))
+    runs = {}
+    for cands, compact in [("singles", True), ("pairs", True), ("pairs", False)]:
+        calls.clear()
+        runs[cands, compact] = engine.diagnose(
+            model, r, pfa=0.01, candidates=cands, compact=compact
+        )
+        assert bool(calls) == (cands == "singles" or not compact), (cands, compact)
+    a, b = runs["pairs", True], runs["pairs", False]
+    assert 0 < int(np.sum(a.detected)) < 300 and np.any(a.suspects)
+    np.testing.assert_array_equal(np.asarray(a.suspects), np.asarray(b.suspects))
+    np.testing.assert_array_equal(np.asarray(a.nodes.reject), np.asarray(b.nodes.reject))
+    np.testing.assert_allclose(np.asarray(a.nodes.estimate), np.asarray(b.nodes.estimate), 1e-12)
