@@ -159,7 +159,8 @@ def diagnose(
             detection per trial), and compact with pairs. False isolates every trial.
         chunk: trials per isolation call (fixed, so isolation compiles once); default
             256 for "vmap", 4096 for "unrolled", per program for "planned" (4096, fewer
-            when its [rows, trials] values would pass 8M), the global mode's own otherwise.
+            when its [rows, trials] values would pass 8M or a level's 32k: 512 on the
+            spacecraft), the global mode's own otherwise.
         method: the one-pass kernel: "auto" (default) = "planned" (family kernels:
             relations of one kind as one call, the plan as index tables), "unrolled"
             (the same plan traced per candidate) or "vmap" (`scs_jax.modes.OnePass`);
@@ -186,7 +187,8 @@ def diagnose(
     table = _table(model, test, mode, readings.dtype)
     place = (lambda t: t) if devices is None else (lambda t: shard_trials(t, devices))
     shape = (id(model), mode.name, readings.shape, readings.dtype.name)
-    with notices.compiling((*shape, masks.shape, chunk, "both"), "the diagnosis kernel"):
+    what = "the diagnosis kernel for this model (detection and isolation)"
+    with notices.compiling((*shape, masks.shape, chunk, "both"), what):
         both = mode.detect_and_isolate(
             model, readings, p, masks, test, table, chunk=chunk, place=place, every=not compact
         )

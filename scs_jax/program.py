@@ -93,6 +93,10 @@ class Program(NamedTuple):
     def n_steps(self) -> int:
         return sum(len(s) for s in self.segments)
 
+    @property
+    def n_levels(self) -> int:
+        return sum(s[0].member.shape[0] for s in self.segments)
+
 
 def to_device(tree):
     """The tables as device arrays (ints and tuples stay: they are the static part).

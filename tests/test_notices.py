@@ -61,7 +61,10 @@ def test_diagnose_notes_its_first_detection_and_isolation(capsys, monkeypatch):
     model = _model(2.0)
     z = np.tile([1.0, 2.0, 2.0], (8, 1))
     z[:4, 1] += 1.0
-    scs.diagnose(model, z, pfa=0.01)
+    scs.diagnose(model, z, pfa=0.01)  # singles: one kernel detects and isolates
+    time.sleep(0.2)
+    assert "the diagnosis kernel for this model" in capsys.readouterr().err
+    scs.diagnose(model, z, pfa=0.01, candidates="pairs")  # pairs: two kernels
     time.sleep(0.2)
     err = capsys.readouterr().err
     assert "the detection kernel" in err and "the isolation kernel" in err

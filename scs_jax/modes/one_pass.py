@@ -257,10 +257,11 @@ class OnePass(AbstractMode):
     ):
         """Detection and isolation of every trial in one family kernel
         (`flat.detect_isolate`: one compile, the unsuspended run computed once), where
-        isolating every trial is asked for (`every`) or costs about a detection: no
-        composed pairs (measured on the spacecraft, singles + groups: ~X; pairs, ~Y
-        detections per trial). None otherwise: the driver detects, then isolates the
-        detected trials."""
+        isolating every trial is asked for (`every`) or costs little more than
+        detecting it: no composed pairs. On the spacecraft (float32, blocks of 512) the
+        one kernel costs 1.6 detections per trial with singles + groups, 6.5 with pairs
+        (isolating alone: 1.5 and 6.2). None otherwise: the driver detects, then
+        isolates the detected trials."""
         n = readings.shape[0]
         if self.method not in ("auto", "planned") or not n or (not every and composes(masks)):
             return None
@@ -353,10 +354,17 @@ def _detect_unrolled(model, readings, params, test, table, place) -> NodeStats:
 
 _LANES_MIN_TRIALS = 1024  # from here the lane-layout detection's runtime beats its compile
 _CHUNK = {"vmap": 256, "planned": 4096}
-# Trials per family-kernel call: at most BLOCK, fewer when the program has many rows,
-# so that its [rows, block] values stay within BLOCK_VALUES (memory, cache).
+# Trials per family-kernel call: at most BLOCK, fewer where the program's values (rows
+# x trials) would pass BLOCK_VALUES (memory), or a level's (rows per level x trials)
+# LEVEL_VALUES, so that they stay in cache; at least BLOCK_MIN, as each call costs a
+# few µs per level. Measured (float32, best of 3, one process): the spacecraft (62 rows
+# per level) 2.2 µs per diagnosis in blocks of 512 vs 2.8 in 4096, with pairs 19 µs in
+# 512 vs 25 in 128 and 31 in 4096; a 999-object chain (5 rows per level) 86 µs in 4096
+# vs 101 in 1024.
 BLOCK = 4096
-BLOCK_VALUES = 1 << 17
+BLOCK_VALUES = 1 << 23
+LEVEL_VALUES = 1 << 15
+BLOCK_MIN = 512
 
 
 def block_size(model, dtype, sched, detect: bool = False) -> int:
@@ -364,11 +372,14 @@ def block_size(model, dtype, sched, detect: bool = False) -> int:
     one that also detects): fixed per program, so a new batch size never recompiles."""
     fams = families(model, dtype)
     if sched is None:
-        rows = _cached(model, ("detect",), lambda: to_device(detection_program(model, fams))).n_rows
+        prog = _cached(model, ("detect",), lambda: to_device(detection_program(model, fams)))
     else:
-        rows = _iso_program(model, fams, sched, detect).program.n_rows
+        prog = _iso_program(model, fams, sched, detect).program
+    per_level = prog.n_rows / max(prog.n_levels, 1)
     size = BLOCK
-    while size > 64 and size * rows > BLOCK_VALUES:
+    while size > 64 and size * prog.n_rows > BLOCK_VALUES:
+        size //= 2
+    while size > BLOCK_MIN and size * per_level > LEVEL_VALUES:
         size //= 2
     return size
 
