@@ -22,6 +22,7 @@ import json
 import os
 import platform
 import resource
+import subprocess
 import sys
 import time
 
@@ -134,6 +135,68 @@ def _change(name, before_label, before, after_label, after, n, n_before=None):
     }
 
 
+def _changes(args, head: int, pfa: float, log) -> list:
+    """Each speed change, before and after, in this (child) process, on the same trials."""
+    from scs_jax import diagnose
+    from scs_jax.apps.spacecraft.model import spacecraft_model
+
+    p, readings = _faulty_readings(head, jnp.float32)
+    model = spacecraft_model(p)
+    r32 = jnp.asarray(readings)
+    # Each speed change, before and after, in this run, on the same trials, through
+    # the public API: `diagnose(method=...)` selects the earlier kernels. (Issue 6's
+    # "detection layout" and "re-packing" rows timed kernels that are private or gone;
+    # their last numbers are in docs/results_throughput.md.)
+    changes = []
+    n_block = 1024 if args.quick else 4096
+    block = r32[:n_block]
+
+    def method_time(candidates, method, x, repeat):
+        chunk = 256 if method == "vmap" else None
+        return _time(
+            lambda: (
+                diagnose(
+                    model, x, pfa=pfa, candidates=candidates, method=method, chunk=chunk
+                ).suspects
+            ),
+            repeat,
+        )
+
+    for cands, name in (
+        ("singles", "recompute only what changes"),
+        ("pairs", "pairs composed from singles"),
+    ):
+        # The vmap kernel runs 256 trials (seconds a call); rates are per trial.
+        vm = method_time(cands, "vmap", block[:256], 1)
+        pl = method_time(cands, "unrolled", block, args.repeat)
+        changes.append(_change(name, "vmap", vm, "planned (unrolled)", pl, n_block, 256))
+    # Issue 11: the same diagnose() end to end, unrolled kernels (before) vs family
+    # kernels (after, the default), first call (compile + run) and warm rate.
+    for cands in ("singles", "pairs"):
+        timed = {}
+        for method in ("unrolled", "planned"):
+            jax.clear_caches()  # each compiles from scratch (no persistent cache either)
+            timed[method] = _time(
+                lambda c=cands, m=method: (
+                    diagnose(model, r32, pfa=pfa, candidates=c, method=m).suspects
+                ),
+                args.repeat,
+            )
+        changes.append(
+            _change(
+                f"relation families, planned isolation as data ({cands}, diagnose end to end)",
+                "unrolled",
+                timed["unrolled"],
+                "families",
+                timed["planned"],
+                head,
+            )
+        )
+    for c in changes:
+        log(c)
+    return changes
+
+
 def main(argv=None) -> dict:
     from scs_jax.studies.report import write_json
 
@@ -145,6 +208,7 @@ def main(argv=None) -> dict:
     ap.add_argument(
         "--modes-only", action="store_true", help="only the mode axis (one-pass vs global)"
     )
+    ap.add_argument("--changes-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     jax.config.update("jax_enable_compilation_cache", False)  # honest compile times
@@ -156,6 +220,10 @@ def main(argv=None) -> dict:
         return rec
 
     head = 1000 if args.quick else 10_000
+    if args.changes_only:
+        out = {"changes": _changes(args, head, 0.003, log), "peak_rss_mb": _peak_rss_mb()}
+        print(json.dumps(out))
+        return out
     modes = log({"modes": _modes(head, pfa=0.003, repeat=args.repeat)})["modes"]
     if args.modes_only:
         out = {"machine": _machine(), "modes": modes, "peak_rss_mb": _peak_rss_mb()}
@@ -214,57 +282,18 @@ def main(argv=None) -> dict:
         args.repeat,
     )
 
-    # Each speed change, before and after, in this run, on the same trials, through
-    # the public API: `diagnose(method=...)` selects the earlier kernels. (Issue 6's
-    # "detection layout" and "re-packing" rows timed kernels that are private or gone;
-    # their last numbers are in docs/results_throughput.md.)
-    changes = []
-    n_block = 1024 if args.quick else 4096
-    block = r32[:n_block]
-
-    def method_time(candidates, method, x, repeat):
-        chunk = 256 if method == "vmap" else None
-        return _time(
-            lambda: (
-                diagnose(
-                    model, x, pfa=pfa, candidates=candidates, method=method, chunk=chunk
-                ).suspects
-            ),
-            repeat,
-        )
-
-    for cands, name in (
-        ("singles", "recompute only what changes"),
-        ("pairs", "pairs composed from singles"),
-    ):
-        # The vmap kernel runs 256 trials (seconds a call); rates are per trial.
-        vm = method_time(cands, "vmap", block[:256], 1)
-        pl = method_time(cands, "unrolled", block, args.repeat)
-        changes.append(_change(name, "vmap", vm, "planned (unrolled)", pl, n_block, 256))
-    # Issue 11: the same diagnose() end to end, unrolled kernels (before) vs family
-    # kernels (after, the default), first call (compile + run) and warm rate.
-    for cands in ("singles", "pairs"):
-        timed = {}
-        for method in ("unrolled", "planned"):
-            jax.clear_caches()  # each compiles from scratch (no persistent cache either)
-            timed[method] = _time(
-                lambda c=cands, m=method: (
-                    diagnose(model, r32, pfa=pfa, candidates=c, method=m).suspects
-                ),
-                args.repeat,
-            )
-        changes.append(
-            _change(
-                f"relation families, planned isolation as data ({cands}, diagnose end to end)",
-                "unrolled",
-                timed["unrolled"],
-                "families",
-                timed["planned"],
-                head,
-            )
-        )
-    # Compile once: a rebuilt model and a new batch size reuse the compiled kernels
-    # (the model's kernels compiled again first: the rows above cleared the caches).
+    # The earlier kernels' rows in a child process: the unrolled kernels' compiles
+    # (~3 GB for pairs) would otherwise set this process's peak memory.
+    child = subprocess.run(
+        [sys.executable, __file__, "--changes-only", "--repeat", str(args.repeat)]
+        + (["--quick"] if args.quick else []),
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    earlier = json.loads(child.stdout.strip().splitlines()[-1])
+    changes = earlier["changes"]
+    # Compile once: a rebuilt model and a new batch size reuse the compiled kernels.
     jax.block_until_ready(diagnose(model, r32, pfa=pfa).suspects)
     t0 = time.perf_counter()
     jax.block_until_ready(diagnose(spacecraft_model(p), r32, pfa=pfa).suspects)
@@ -274,8 +303,6 @@ def main(argv=None) -> dict:
     new_batch_s = time.perf_counter() - t0
     compile_once = {"rebuilt_model_first_call_s": rebuilt_s, "new_batch_size_call_s": new_batch_s}
     log(compile_once)
-    for c in changes:
-        log(c)
 
     out = {
         "machine": _machine(),
@@ -299,6 +326,7 @@ def main(argv=None) -> dict:
         "pairs_compile_s": pair_compile,
         "compile_s": compile_s,
         "peak_rss_mb": _peak_rss_mb(),
+        "earlier_kernels_peak_rss_mb": earlier["peak_rss_mb"],
         "modes": modes,
         "compile_once": compile_once,
         "changes": changes,
