@@ -171,8 +171,9 @@ def diagnose(
         devices: shard trials across these devices (`scs_jax.sharding`); the batch
             and `chunk` must be divisible by their number. Results equal one device's.
 
-    Detection compiles once per model and batch shape; isolation once per model,
-    candidate set and kernel.
+    Kernels compile once per model structure, candidate set, kernel and dtype, whatever
+    the batch size (the one-pass planned kernels: one kernel without pairs, a detection
+    and an isolation kernel with them).
     """
     mode = resolve_mode(mode, method)
     readings, test = _check_inputs(model, readings, pfa, test, mode)
