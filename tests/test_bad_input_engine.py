@@ -323,7 +323,7 @@ def test_demo_function_checks_its_options_before_any_work():
 def test_chain_of_300_sensed_gains_diagnoses_in_bounded_blocks():
     """Issue 16's memory crash: a chain of 300 sensed gains was killed for memory on its
     first diagnosis. The family kernels run it in blocks bounded by BLOCK_VALUES values."""
-    from scs_jax.modes.one_pass import BLOCK_VALUES, block_size
+    from scs_jax.modes._family_calls import BLOCK_VALUES, block_size
 
     n = 300
     comps = [Gain(f"g{i}", f"x{i - 1}", f"x{i}", 1.0) for i in range(1, n + 1)]

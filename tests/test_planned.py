@@ -21,6 +21,15 @@ from scs_jax.modes import one_pass
 from scs_jax.suspensions import candidate_masks
 
 
+def _assert_same_stats(got, want):
+    """NodeStats equal: decisions, dof and thresholds exactly, the floats to 1e-12."""
+    for name, a, b in zip(want._fields, want, got, strict=True):
+        if name in ("reject", "dof", "threshold"):
+            np.testing.assert_array_equal(np.asarray(b), np.asarray(a), err_msg=name)
+        else:
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), 1e-12, 1e-12, err_msg=name)
+
+
 @pytest.mark.parametrize("topology", range(8))
 def test_plan_of_a_pair_is_the_union_of_its_singles(topology):
     model = random_case(topology, 0, batch=1).declared.build()
@@ -107,11 +116,7 @@ def test_lane_detection_in_blocks_equals_per_trial_detection():
     want = engine._detect(model, r, {}, test, table)
     got = lanes.detect(model, r, {}, test, table)
     assert 0 < int(np.sum(np.any(want.reject, axis=1))) < 8192
-    for name, a, b in zip(want._fields, want, got, strict=True):
-        if name in ("reject", "dof", "threshold"):
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
-        else:
-            np.testing.assert_allclose(np.asarray(b), np.asarray(a), 1e-12, 1e-12, err_msg=name)
+    _assert_same_stats(got, want)
 
 
 def test_auto_runs_the_planned_family_kernel_and_equals_the_unrolled_and_vmap_ones(monkeypatch):
@@ -162,11 +167,7 @@ def test_one_kernel_that_detects_and_isolates_equals_the_two_kernels(topology, c
     )
     assert np.isnan(case.readings).any() and 0 < int(np.sum(want.reject)) < want.reject.size
     np.testing.assert_array_equal(ok, want_ok)
-    for name, a, b in zip(want._fields, want, found.tests, strict=True):
-        if name in ("reject", "dof", "threshold"):
-            np.testing.assert_array_equal(np.asarray(b), np.asarray(a), err_msg=name)
-        else:
-            np.testing.assert_allclose(np.asarray(b), np.asarray(a), 1e-12, 1e-12, err_msg=name)
+    _assert_same_stats(found.tests, want)
 
 
 def test_diagnose_detects_and_isolates_in_one_kernel_without_pairs_only(monkeypatch):

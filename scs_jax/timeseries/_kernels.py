@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import flat
-from ..modes.one_pass import _cached, _kernel_args, _trial_index, block_size
+from ..modes._family_calls import _cached, _kernel_args, _trial_index, block_size
 from ..program import detection_program, to_device
 from ._checks import _merge
 from ._types import Step

@@ -1,0 +1,134 @@
+"""The family kernels' side of the one-pass mode: block sizes, and the index tables,
+packed arguments and calls of `scs_jax.flat`'s kernels, cached per model object,
+dtype and candidate set (the tables are built once per model; the compiled kernels are
+shared by every model of the same structure)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import flat
+from ..families import families
+from ..program import detection_program, isolation_program, to_device
+
+# Trials per family-kernel call: at most BLOCK, fewer where the program's values (rows
+# x trials) would pass BLOCK_VALUES (memory), or a level's (rows per level x trials)
+# LEVEL_VALUES, so that they stay in cache; at least BLOCK_MIN, as each call costs a
+# few µs per level. Measured (float32, best of 3, one process): the spacecraft (62 rows
+# per level) 2.2 µs per diagnosis in blocks of 512 vs 2.8 in 4096, with pairs 19 µs in
+# 512 vs 25 in 128 and 31 in 4096; a 999-object chain (5 rows per level) 86 µs in 4096
+# vs 101 in 1024.
+BLOCK = 4096
+BLOCK_VALUES = 1 << 23
+LEVEL_VALUES = 1 << 15
+BLOCK_MIN = 512
+
+
+def block_size(model, dtype, sched, detect: bool = False) -> int:
+    """Trials per family-kernel call for this model (and planned schedule; `detect`: the
+    one that also detects): fixed per program, so a new batch size never recompiles."""
+    fams = families(model, dtype)
+    if sched is None:
+        prog = _cached(model, ("detect",), lambda: to_device(detection_program(model, fams)))
+    else:
+        prog = _iso_program(model, fams, sched, detect).program
+    per_level = prog.n_rows / max(prog.n_levels, 1)
+    size = BLOCK
+    while size > 64 and size * prog.n_rows > BLOCK_VALUES:
+        size //= 2
+    while size > BLOCK_MIN and size * per_level > LEVEL_VALUES:
+        size //= 2
+    return size
+
+
+# --- Family kernels (`scs_jax.flat`): the tables, cached per model and candidate set.
+
+_TABLES: dict = {}
+_TABLES_MAX = 32
+
+
+def _cached(model, key, build):
+    full = (id(model), key)
+    hit = _TABLES.get(full)
+    if hit is not None and hit[0] is model:
+        return hit[1]
+    if len(_TABLES) >= _TABLES_MAX:
+        _TABLES.pop(next(iter(_TABLES)))
+    value = build()
+    _TABLES[full] = (model, value)
+    return value
+
+
+def _kernel_args(model, dtype):
+    """(kinds, device fields, sigma) of the model's families at `dtype`."""
+
+    def build():
+        fams = families(model, dtype)
+        sigma = jax.device_put(np.asarray(model.sensor_sigma, jnp.dtype(dtype)))
+        return fams, fams.kinds, to_device(fams.fields), sigma
+
+    return _cached(model, ("args", jnp.dtype(dtype)), build)
+
+
+def _iso_program(model, fams, sched, detect: bool = False):
+    return _cached(
+        model,
+        ("isolate", sched, detect),
+        lambda: to_device(isolation_program(model, fams, sched, detect)),
+    )
+
+
+def _trial_index(model, fams, params) -> tuple:
+    """Where per-trial params go: ((kind, field, member slots, component), ...)."""
+    out = []
+    for comp, fields in params.items():
+        ci = model.component_names.index(comp)
+        for name in fields:
+            placed = False
+            for k, kind in enumerate(fams.kinds):
+                if name not in kind.fields:
+                    continue
+                slots = tuple(
+                    i for i, p in enumerate(fams.members[k]) if model.relations[p].component == ci
+                )
+                if slots:
+                    out.append((k, name, slots, comp))
+                    placed = True
+            if not placed:
+                raise ValueError(
+                    f"params[{comp!r}][{name!r}]: per-trial fields must be array fields "
+                    "(float or array values) of the component; this one is a Python int."
+                )
+    return tuple(out)
+
+
+def _fixed(model, dtype, key, prog, index) -> flat.Fixed:
+    def build():
+        fams, kinds, fields, sigma = _kernel_args(model, dtype)
+        return flat.fixed(prog, kinds, fields, sigma, index, model.n_nodes)
+
+    return _cached(model, ("fixed", jnp.dtype(dtype), key, index), build)
+
+
+def _family_detect(model, readings, params, test, table):
+    fams = _kernel_args(model, readings.dtype)[0]
+    prog = _cached(model, ("detect",), lambda: to_device(detection_program(model, fams)))
+    fix = _fixed(model, readings.dtype, ("detect",), prog, _trial_index(model, fams, params))
+    return flat.run(flat.detect, fix, readings, params, test, table)
+
+
+def _family_isolate(model, readings, params, sched, test, table):
+    fams = _kernel_args(model, readings.dtype)[0]
+    iso = _iso_program(model, fams, sched)
+    fix = _fixed(model, readings.dtype, ("isolate", sched), iso, _trial_index(model, fams, params))
+    return flat.run(flat.isolate, fix, readings, params, test, table)
+
+
+def _family_detect_isolate(model, readings, params, sched, test, table):
+    fams = _kernel_args(model, readings.dtype)[0]
+    iso = _iso_program(model, fams, sched, True)
+    index = _trial_index(model, fams, params)
+    fix = _fixed(model, readings.dtype, ("both", sched), iso, index)
+    return flat.run(flat.detect_isolate, fix, readings, params, test, table)
