@@ -155,8 +155,8 @@ def diagnose(
         compact: isolate only the detected trials (gathered; identical results, since
             an undetected trial has no suspects) where that saves work: the one-pass
             planned kernels detect and isolate every trial in one kernel when the
-            candidates compose no pairs (one compile; isolation there costs about a
-            detection per trial), and compact with pairs. False isolates every trial.
+            candidates compose no pairs (one compile; on the spacecraft it costs 1.6
+            detections per trial), and compact with pairs. False isolates every trial.
         chunk: trials per isolation call (fixed, so isolation compiles once); default
             256 for "vmap", 4096 for "unrolled", per program for "planned" (4096, fewer
             when its [rows, trials] values would pass 8M or a level's 32k: 512 on the

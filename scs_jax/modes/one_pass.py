@@ -313,25 +313,18 @@ def _take(rows, readings, params):
     return jax.tree.map(lambda a: np.asarray(a)[rows], (readings, params))
 
 
-def _dispatch(kernel, readings, params, size: int, place) -> list:
-    """[(start, m, outputs)]: kernel dispatched (asynchronously) on fixed blocks of `size`
-    trials, the last padded by repetition, so it compiles once whatever the batch size;
-    the first m trials of each block are real. Splitting and padding happen on the
-    host: on the device each new batch size would compile its own slices."""
+def _blockwise(kernel, readings, params, size: int, place, axis: int = 0):
+    """kernel over fixed blocks of `size` trials (the last padded by repetition), so it
+    compiles once whatever the batch size; its outputs (trials on `axis`) joined as
+    NumPy arrays. Splitting, padding and joining happen on the host: on the device each
+    new batch size would compile its own slices."""
     n = readings.shape[0]
     readings, params = jax.tree.map(np.asarray, (readings, params))
     outs = []
     for start in range(0, n, size):
         take = np.minimum(np.arange(start, start + size), n - 1)
         sub = jax.tree.map(lambda a, take=take: a[take], (readings, params))
-        outs.append((start, min(size, n - start), kernel(*place(sub))))
-    return outs
-
-
-def _blockwise(kernel, readings, params, size: int, place, axis: int = 0):
-    """`_dispatch`'s outputs (trials on `axis`) joined as NumPy arrays."""
-    n = readings.shape[0]
-    outs = [o for _, _, o in _dispatch(kernel, readings, params, size, place)]
+        outs.append(kernel(*place(sub)))
 
     def join(*parts):
         return np.concatenate([np.asarray(x) for x in parts], axis=axis)[
