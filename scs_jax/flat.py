@@ -22,7 +22,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import Array
+from jax import Array, lax
 
 from .consistency import AbstractConsistencyTest
 from .families import Kind
@@ -51,6 +51,25 @@ def _initial(prog: Program, readings: Array, sigma: Array) -> Flat:
     return jnp.concatenate([sensors, others], axis=1)
 
 
+def _take(x: Array, rows: Array) -> Array:
+    """x[rows] along axis 0: [*rows.shape, *x.shape[1:]], for rows in bounds by
+    construction (the tables). A bare gather: jnp indexing adds negative-index and
+    clamping ops to each of the kernel's ~500 gathers and costs ~1 ms of tracing each."""
+    dims = lax.GatherDimensionNumbers(
+        offset_dims=tuple(range(rows.ndim, rows.ndim + x.ndim - 1)),
+        collapsed_slice_dims=(0,),
+        start_index_map=(0,),
+    )
+    idx = lax.expand_dims(rows, (rows.ndim,))
+    mode = lax.GatherScatterMode.PROMISE_IN_BOUNDS
+    return lax.gather(x, idx, dims, (1, *x.shape[1:]), mode=mode)
+
+
+def _col(table: Array, c: int) -> Array:
+    """table[..., c] (a static slice, without jnp indexing's tracing cost)."""
+    return lax.index_in_dim(table, c, axis=table.ndim - 1, keepdims=False)
+
+
 def _best(flat: Flat, rows: Array):
     """`messages.select`'s chain over the last axis of rows [..., w]: the first available
     candidate of lowest variance (none available where w is 0)."""
@@ -58,13 +77,17 @@ def _best(flat: Flat, rows: Array):
         shape = (*rows.shape[:-1], flat.shape[-1])
         return jnp.zeros(shape, flat.dtype), jnp.ones(shape, flat.dtype), jnp.zeros(shape, bool)
 
+    n_rows = flat.shape[1]
+    planes = flat.reshape(3 * n_rows, flat.shape[2])  # a bitcast, no copy
+
     def gather(c):
         # One gather per plane: a gather of [3, ...] slabs compiles to an elementwise
         # gather plus a transpose on XLA:CPU (1.3-1.6x slower isolation, measured).
-        # Indexed as flat[0, r], not flat[0][r]: inside a scan the plane slice was
-        # copied every level (a 99-gain chain's detection 4.9 -> 35 us per trial).
-        r = rows[..., c]
-        return flat[0, r], flat[1, r], flat[2, r] > 0
+        # Rows of the [3 * rows, B] view, not of a plane's slice: inside a scan the
+        # slice was copied every level (a 99-gain chain's detection 4.9 -> 35 us).
+        r = _col(rows, c)
+        m, v, a = (_take(planes, r + p * n_rows) if p else _take(planes, r) for p in range(3))
+        return m, v, a > 0
 
     m, v, a = gather(0)
     for c in range(1, rows.shape[-1]):
@@ -81,7 +104,7 @@ def _step(kind: Kind, fields: Mapping[str, Array], trial: frozenset, tables, fla
     # Sensor preference: propagation stops at a node with a usable reading.
     x, v = jnp.where(a_s, ms, mr), jnp.where(a_s, vs, vr)
     avail = jnp.all(a_s | a_r, axis=1)
-    f = {name: fields[name][member] for name in kind.fields}
+    f = {name: _take(fields[name], member) for name in kind.fields}
     axes = {name: (0 if name in trial else None) for name in kind.fields}
 
     def item(fi, xi, vi):
@@ -132,21 +155,21 @@ def _tests(prog: Program, flat: Flat, test: AbstractConsistencyTest, table: Arra
     `Tests.fit` buckets (numbered first), (statistic, dof, thr, estimate, variance)
     [n_fit, B] (empty tuple if none)."""
     mean, var, ok = flat[0], flat[1], flat[2] > 0
-    batch = mean.shape[1]
 
     def bucket(rows, node, fit):  # rows [T, w], node [T] -> outputs [T, B]
         # A node's w values as w arrays [T, B]: the statistic's sums become elementwise
         # folds that XLA fuses into one loop (a reduction per sum over [T, w, B] was
         # most of the tests' time).
         cols = range(rows.shape[1])
-        z = [mean[rows[:, c]] for c in cols]
-        s2 = [var[rows[:, c]] for c in cols]
-        a = [ok[rows[:, c]] for c in cols]
+        z = [_take(mean, _col(rows, c)) for c in cols]
+        s2 = [_take(var, _col(rows, c)) for c in cols]
+        a = [_take(ok, _col(rows, c)) for c in cols]
         stat, dof = test.statistic_columns(z, s2, a)
         # A chain of selects, not a gather per trial (XLA:CPU gathers elementwise).
-        thr = jnp.broadcast_to(table[0, node][:, None], dof.shape)
+        thr_node = _take(table.T, node)  # [T, max dof]
+        thr = jnp.broadcast_to(_col(thr_node, 0)[:, None], dof.shape)
         for d in range(2, min(rows.shape[1], table.shape[0] + 1)):
-            thr = jnp.where(dof == d, table[d - 1, node][:, None], thr)
+            thr = jnp.where(dof == d, _col(thr_node, d - 1)[:, None], thr)
         res = ((dof >= 1) & (stat > thr),)
         if fit:
             wls = node_wls_columns(z, s2, a)
@@ -155,29 +178,14 @@ def _tests(prog: Program, flat: Flat, test: AbstractConsistencyTest, table: Arra
 
     rejects, fits = [], []
     for t in prog.tests:
-        n, w = t.rows.shape
-        # Tiles of tests small enough that their [tile, w, B] values stay in cache:
-        # the statistic's reductions are separate loops over them.
-        tile = max(1, min(n, TILE_VALUES // (w * batch)))
-        if tile >= n:
-            res = bucket(t.rows, t.node, t.fit)
-        else:
-            pad = -n % tile
-            rows = jnp.concatenate([t.rows, jnp.broadcast_to(t.rows[:1], (pad, w))])
-            node = jnp.concatenate([t.node, jnp.broadcast_to(t.node[:1], (pad,))])
-            res = jax.lax.map(
-                lambda rn, fit=t.fit: bucket(*rn, fit),
-                (rows.reshape(-1, tile, w), node.reshape(-1, tile)),
-            )
-            res = tuple(r.reshape(-1, batch)[:n] for r in res)
+        # No tiles (a lax.map over groups of tests): with blocks that stay in cache they
+        # only cost compile time (and pairs' tests ran 1.5x slower in them, measured).
+        res = bucket(t.rows, t.node, t.fit)
         rejects.append(res[0])
         if t.fit:
             fits.append(res[1:])
     fit = tuple(jnp.concatenate(col) for col in zip(*fits, strict=True))
     return jnp.concatenate(rejects), fit
-
-
-TILE_VALUES = 1 << 14  # values per tile of node tests (x 9 bytes: ~300 kB)
 
 
 def _values(prog: Program, kinds, fields, sigma, readings, params, index) -> Flat:
@@ -276,7 +284,7 @@ def _consistent(iso: Isolation, rej: Array, n_nodes: int) -> Array:
     """[B, n_candidates] bool from the program's rejects [n_tests, B]."""
     batch = rej.shape[1]
     rej = jnp.concatenate([rej, jnp.zeros((1, batch), bool)])  # the padding test
-    nominal = rej[iso.nominal]  # [n_nodes, B]
+    nominal = _take(rej, iso.nominal)  # [n_nodes, B]
     # A single's verdict: its own nodes' rejects, or a nominal reject elsewhere: row
     # gathers folded over a base's (few) tests. (0/1 matrix products over all tests
     # were 4 ms per block with pairs' ~1,000 tests.)
@@ -288,23 +296,23 @@ def _consistent(iso: Isolation, rej: Array, n_nodes: int) -> Array:
     if iso.pair_a.shape[0]:
         bad = jnp.concatenate([bad, _pairs(iso, rej, nominal, n_nodes)])
     # Transposed here: XLA:CPU transposes [1036, 4096] bools in ~1 ms, NumPy in ~30.
-    return ~bad[iso.rows].T
+    return ~_take(bad, iso.rows).T
 
 
 def _sum(flags: Array, rows: Array) -> Array:
     """[m, B] int32: how many of flags[rows[i, :]] are set, for rows [m, K] (a chain of
     adds, no reduce)."""
-    out = flags[rows[:, 0]].astype(jnp.int32)
+    out = _take(flags, _col(rows, 0)).astype(jnp.int32)
     for k in range(1, rows.shape[1]):
-        out = out + flags[rows[:, k]].astype(jnp.int32)
+        out = out + _take(flags, _col(rows, k)).astype(jnp.int32)
     return out
 
 
 def _any(rej: Array, tests: Array) -> Array:
     """[n, B]: any reject among each row of tests [n, K] (a chain of ORs, no reduce)."""
-    out = rej[tests[:, 0]]
+    out = _take(rej, _col(tests, 0))
     for k in range(1, tests.shape[1]):
-        out = out | rej[tests[:, k]]
+        out = out | _take(rej, _col(tests, k))
     return out
 
 
@@ -315,9 +323,9 @@ def _pack(rej: Array, tests: Array, nodes: Array, n_words: int) -> Array:
     for w in range(n_words):
         acc = jnp.zeros((tests.shape[0], rej.shape[1]), jnp.uint32)
         for k in range(tests.shape[1]):
-            v = nodes[:, k]
+            v = _col(nodes, k)
             bit = jnp.where(v // 32 == w, jnp.uint32(1) << (v % 32).astype(jnp.uint32), 0)
-            acc = acc | jnp.where(rej[tests[:, k]], bit[:, None], jnp.uint32(0))
+            acc = acc | jnp.where(_take(rej, _col(tests, k)), bit[:, None], jnp.uint32(0))
         words.append(acc)
     return jnp.stack(words, axis=1)
 
@@ -337,9 +345,15 @@ def _pairs(iso: Isolation, rej, nominal, n_nodes) -> Array:
     bits = iso.node_bits  # [n_bases, W]
     words = own | (nom[None] & ~bits[:, :, None])
     a, b = iso.pair_a, iso.pair_b
-    ma, mb = bits[a] & ~bits[b], bits[b] & ~bits[a]
-    mn = ~(bits[a] | bits[b])
-    either = (words[a] & ma[..., None]) | (words[b] & mb[..., None]) | (nom[None] & mn[..., None])
+    bits_a, bits_b, words_a, words_b = (
+        _take(bits, a),
+        _take(bits, b),
+        _take(words, a),
+        _take(words, b),
+    )
+    ma, mb = bits_a & ~bits_b, bits_b & ~bits_a
+    mn = ~(bits_a | bits_b)
+    either = (words_a & ma[..., None]) | (words_b & mb[..., None]) | (nom[None] & mn[..., None])
     pair_bad = jnp.any(either != 0, axis=1)
     if iso.joint.shape[0]:
         pair_bad = pair_bad.at[iso.joint].set(pair_bad[iso.joint] | _any(rej, iso.joint_tests))
