@@ -14,7 +14,6 @@ jitted, with the per-model arguments split into arrays and a static part once
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable, Mapping
 from typing import NamedTuple
 
@@ -441,19 +440,31 @@ def _unpack(arrays: dict, static: _Static):
     return jax.tree.unflatten(static.treedef, [leaf(s) for s in static.leaves])
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2))
-def _jitted(fn, fixed_static, test_static, fixed_arrays, test_arrays, readings, params, table):
+def _call(fn, fixed_static, test_static, fixed_arrays, test_arrays, readings, params, table):
     prog, kinds, fields, sigma, index, n_nodes = _unpack(fixed_arrays, fixed_static)
     test = _join(test_arrays, test_static)
     return fn(prog, kinds, fields, sigma, readings, params, index, test, table, n_nodes)
 
 
+# XLA:CPU's older loop emitters, not its MLIR fusion emitters: the kernels are many
+# small elementwise fusions, which the older emitters compile much faster. Measured
+# (float32, in one process, jax 0.10.1): the spacecraft's kernel compiles in 3.0 vs 3.7 s
+# (2.5-2.8 vs 3.6-3.8 s with tiles) at the same speed; with pairs 3.8 vs 4.8 s and
+# 8.1 vs 7.4 us per trial; a 999-object chain 1.1 vs 1.8 s and 48 vs 55 us; a
+# 1,000-object tree 4.5 vs 6.4 s and 75 vs 67 us.
+CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+_STATIC = (0, 1, 2)
+_jitted = jax.jit(_call, static_argnums=_STATIC)
+_jitted_cpu = jax.jit(_call, static_argnums=_STATIC, compiler_options=CPU_OPTIONS)
+
+
 def run(fn: Callable, fix: Fixed, readings, params, test: AbstractConsistencyTest, table):
     """fn (`detect`, `isolate` or `detect_isolate`) jitted on a block of trials."""
     test_arrays, test_static = _split(test)
-    return _jitted(fn, fix.static, test_static, fix.arrays, test_arrays, readings, params, table)
+    jitted = _jitted_cpu if jax.default_backend() == "cpu" else _jitted
+    return jitted(fn, fix.static, test_static, fix.arrays, test_arrays, readings, params, table)
 
 
 def cache_size() -> int:
     """Compiled family kernels in this process (for tests of recompilation)."""
-    return _jitted._cache_size()
+    return _jitted._cache_size() + _jitted_cpu._cache_size()
