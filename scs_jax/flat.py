@@ -221,18 +221,19 @@ def _node_stats(prog: Program, rej: Array, fit: tuple, table: Array, n_nodes: in
     stat, dof, thr, est, var = fit
     rej = rej[: stat.shape[0]]
     batch = rej.shape[1]
-    node = prog.test_node[: stat.shape[0]]
+    pick = prog.node_fit  # a gather, not a scatter (XLA:CPU loops over a scatter's rows)
+    has = (pick < stat.shape[0])[:, None]
 
     def fill(value, default):
-        full = jnp.broadcast_to(jnp.asarray(default, value.dtype), (n_nodes, batch))
-        return full.at[node].set(value)
+        pad = jnp.full((1, batch), default, value.dtype)
+        return _take(jnp.concatenate([value, pad]), pick)
 
     thr0 = jnp.broadcast_to(table[0][:, None], (n_nodes, batch)).astype(thr.dtype)
     return (
         fill(rej, False),
         fill(stat, 0.0),
         fill(dof, 0),
-        thr0.at[node].set(thr),
+        jnp.where(has, fill(thr, 0.0), thr0),
         fill(est, 0.0),
         fill(var, jnp.inf),
     )

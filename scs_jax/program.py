@@ -88,6 +88,7 @@ class Program(NamedTuple):
     n_tests: int
     test_node: np.ndarray  # [n_tests]
     unit_tests: tuple[tuple[int, ...], ...]  # per unit: its tests' numbers
+    node_fit: np.ndarray  # [n_nodes] each node's `Tests.fit` test (n_fit: none)
 
     @property
     def n_steps(self) -> int:
@@ -241,6 +242,10 @@ def _program(model, fams, units, min_slots, fit=(0,)) -> Program:
         )
         for (rest, w), idx in sorted(by_width.items())
     )
+    fits = [i for i, (u, _, _) in enumerate(tests) if u in fit]
+    node_fit = np.full(model.n_nodes, len(fits), np.int32)
+    for i in fits:
+        node_fit[tests[i][1]] = position[i]
     return Program(
         n_rows,
         model.n_sensors,
@@ -249,6 +254,7 @@ def _program(model, fams, units, min_slots, fit=(0,)) -> Program:
         len(tests),
         np.array([tests[i][1] for i in order], np.int32),
         tuple(tuple(int(position[j]) for j in range(a, b)) for a, b in unit_tests),
+        node_fit,
     )
 
 
