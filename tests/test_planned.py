@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from strategies import random_case
 
-from scs_jax import engine, flat, lanes, planned
+from scs_jax import engine, kernel_call, lanes, planned
 from scs_jax.consistency import ChiSquare
 from scs_jax.examples import adder_gains, adder_gains_readings
 from scs_jax.modes import one_pass
@@ -138,12 +138,12 @@ def test_auto_runs_the_planned_family_kernel_and_equals_the_unrolled_and_vmap_on
 def test_family_kernels_compile_once_per_model_whatever_the_batch_size():
     model = adder_gains(sigma=0.1)
     rng = np.random.default_rng(2)
-    before = flat.cache_size()
+    before = kernel_call.cache_size()
     for n in (5, 300, 4097):
         r = adder_gains_readings(0.0).repeat(n, 0) + rng.normal(0, 0.1, (n, 5))
         engine.diagnose(model, r, pfa=0.01)
     # Singles: one kernel detects and isolates (`flat.detect_isolate`).
-    assert flat.cache_size() - before <= 1
+    assert kernel_call.cache_size() - before <= 1
 
 
 @pytest.mark.parametrize("topology, candidates", [(1, "singles"), (6, "pairs")])

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import flat
+from .. import flat, kernel_call
 from ..families import families
 from ..program import detection_program, isolation_program, to_device
 
@@ -104,10 +104,10 @@ def _trial_index(model, fams, params) -> tuple:
     return tuple(out)
 
 
-def _fixed(model, dtype, key, prog, index) -> flat.Fixed:
+def _fixed(model, dtype, key, prog, index) -> kernel_call.Fixed:
     def build():
         fams, kinds, fields, sigma = _kernel_args(model, dtype)
-        return flat.fixed(prog, kinds, fields, sigma, index, model.n_nodes)
+        return kernel_call.fixed(prog, kinds, fields, sigma, index, model.n_nodes)
 
     return _cached(model, ("fixed", jnp.dtype(dtype), key, index), build)
 
@@ -116,14 +116,14 @@ def _family_detect(model, readings, params, test, table):
     fams = _kernel_args(model, readings.dtype)[0]
     prog = _cached(model, ("detect",), lambda: to_device(detection_program(model, fams)))
     fix = _fixed(model, readings.dtype, ("detect",), prog, _trial_index(model, fams, params))
-    return flat.run(flat.detect, fix, readings, params, test, table)
+    return kernel_call.run(flat.detect, fix, readings, params, test, table)
 
 
 def _family_isolate(model, readings, params, sched, test, table):
     fams = _kernel_args(model, readings.dtype)[0]
     iso = _iso_program(model, fams, sched)
     fix = _fixed(model, readings.dtype, ("isolate", sched), iso, _trial_index(model, fams, params))
-    return flat.run(flat.isolate, fix, readings, params, test, table)
+    return kernel_call.run(flat.isolate, fix, readings, params, test, table)
 
 
 def _family_detect_isolate(model, readings, params, sched, test, table):
@@ -131,4 +131,4 @@ def _family_detect_isolate(model, readings, params, sched, test, table):
     iso = _iso_program(model, fams, sched, True)
     index = _trial_index(model, fams, params)
     fix = _fixed(model, readings.dtype, ("both", sched), iso, index)
-    return flat.run(flat.detect_isolate, fix, readings, params, test, table)
+    return kernel_call.run(flat.detect_isolate, fix, readings, params, test, table)
