@@ -13,6 +13,7 @@ model with the same kinds and structure reuses the compiled kernels
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -24,7 +25,7 @@ from .families import Kind
 from .parity import node_wls_columns
 from .program import Isolation, Program
 
-__all__ = ["detect", "detect_isolate", "isolate"]
+__all__ = ["Args", "detect", "detect_isolate", "isolate"]
 
 # mean, variance, available (1.0 / 0.0): [3, rows, B]. One array, not three: XLA
 # updates a single loop-carried array in place, but copied three of them every level.
@@ -183,33 +184,35 @@ def _tests(prog: Program, flat: Flat, test: AbstractConsistencyTest, table: Arra
     return jnp.concatenate(rejects), fit
 
 
-def _values(prog: Program, kinds, fields, sigma, readings, params, index) -> Flat:
-    """Every value of the program for the batch `readings` [B, n_sensors]."""
-    fields, trial = _trial_fields(fields, params, index, readings.shape[0])
-    start = _initial(prog, readings, sigma.astype(readings.dtype))
-    return _propagate(prog, kinds, fields, trial, start)
+class Args(NamedTuple):
+    """A kernel's inputs besides its program: the families' kinds and fields (per kind
+    {field: [n_members, ...]}), sensor sigma [S], readings [B, S], per-trial params and
+    where they go (`TrialIndex`), the test, its threshold table [max dof, n_nodes]."""
+
+    kinds: tuple[Kind, ...]
+    fields: tuple
+    sigma: Array
+    readings: Array
+    params: dict
+    index: TrialIndex
+    test: AbstractConsistencyTest
+    table: Array
+    n_nodes: int
 
 
-def detect(
-    prog: Program,
-    kinds: tuple[Kind, ...],
-    fields,
-    sigma: Array,
-    readings: Array,
-    params,
-    index: TrialIndex,
-    test: AbstractConsistencyTest,
-    table: Array,
-    n_nodes: int,
-) -> tuple[Array, ...]:
+def _values(prog: Program, a: Args) -> Flat:
+    """Every value of the program for the batch `a.readings` [B, n_sensors]."""
+    fields, trial = _trial_fields(a.fields, a.params, a.index, a.readings.shape[0])
+    start = _initial(prog, a.readings, a.sigma.astype(a.readings.dtype))
+    return _propagate(prog, a.kinds, fields, trial, start)
+
+
+def detect(prog: Program, a: Args) -> tuple[Array, ...]:
     """NodeStats fields [n_nodes, B] with nothing suspended (`NodeStats` order; nodes
     first: the caller transposes on the host, cheaper than XLA:CPU's transposes).
-
-    prog: `program.detection_program`; fields: per kind {field: [n_members, ...]}.
-    """
-    flat = _values(prog, kinds, fields, sigma, readings, params, index)
-    rej, fit = _tests(prog, flat, test, table)
-    return _node_stats(prog, rej, fit, table, n_nodes)
+    prog: `program.detection_program`."""
+    rej, fit = _tests(prog, _values(prog, a), a.test, a.table)
+    return _node_stats(prog, rej, fit, a.table, a.n_nodes)
 
 
 def _node_stats(prog: Program, rej: Array, fit: tuple, table: Array, n_nodes: int):
@@ -235,45 +238,21 @@ def _node_stats(prog: Program, rej: Array, fit: tuple, table: Array, n_nodes: in
     )
 
 
-def isolate(
-    iso: Isolation,
-    kinds: tuple[Kind, ...],
-    fields,
-    sigma: Array,
-    readings: Array,
-    params,
-    index: TrialIndex,
-    test: AbstractConsistencyTest,
-    table: Array,
-    n_nodes: int,
-) -> Array:
+def isolate(iso: Isolation, a: Args) -> Array:
     """[B, n_candidates] bool: every node consistent under that candidate."""
-    flat = _values(iso.program, kinds, fields, sigma, readings, params, index)
-    rej, _ = _tests(iso.program, flat, test, table)
-    return _consistent(iso, rej, n_nodes)
+    rej, _ = _tests(iso.program, _values(iso.program, a), a.test, a.table)
+    return _consistent(iso, rej, a.n_nodes)
 
 
-def detect_isolate(
-    iso: Isolation,
-    kinds: tuple[Kind, ...],
-    fields,
-    sigma: Array,
-    readings: Array,
-    params,
-    index: TrialIndex,
-    test: AbstractConsistencyTest,
-    table: Array,
-    n_nodes: int,
-) -> tuple[tuple[Array, ...], Array]:
+def detect_isolate(iso: Isolation, a: Args) -> tuple[tuple[Array, ...], Array]:
     """`detect` and `isolate` in one kernel (one compile, unit 0 computed once):
     (NodeStats fields [B, n_nodes], [B, n_candidates] bool). iso: an isolation program
     built with detect=True."""
-    flat = _values(iso.program, kinds, fields, sigma, readings, params, index)
-    rej, fit = _tests(iso.program, flat, test, table)
+    rej, fit = _tests(iso.program, _values(iso.program, a), a.test, a.table)
     # Trials first: on blocks that stay in cache XLA's transposes cost less than the
     # host's strided copies.
-    stats = tuple(x.T for x in _node_stats(iso.program, rej, fit, table, n_nodes))
-    return stats, _consistent(iso, rej, n_nodes)
+    stats = tuple(x.T for x in _node_stats(iso.program, rej, fit, a.table, a.n_nodes))
+    return stats, _consistent(iso, rej, a.n_nodes)
 
 
 def _consistent(iso: Isolation, rej: Array, n_nodes: int) -> Array:

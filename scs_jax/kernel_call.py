@@ -12,6 +12,7 @@ import jax
 import numpy as np
 
 from .consistency import AbstractConsistencyTest
+from .flat import Args
 
 __all__ = ["CPU_OPTIONS", "Fixed", "cache_size", "fixed", "run"]
 
@@ -97,7 +98,7 @@ def _unpack(arrays: dict, static: _Static):
 def _call(fn, fixed_static, test_static, fixed_arrays, test_arrays, readings, params, table):
     prog, kinds, fields, sigma, index, n_nodes = _unpack(fixed_arrays, fixed_static)
     test = _join(test_arrays, test_static)
-    return fn(prog, kinds, fields, sigma, readings, params, index, test, table, n_nodes)
+    return fn(prog, Args(kinds, fields, sigma, readings, params, index, test, table, n_nodes))
 
 
 # XLA:CPU's older loop emitters, not its MLIR fusion emitters: the kernels are many

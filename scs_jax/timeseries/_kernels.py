@@ -40,7 +40,7 @@ def _scan_detect(
     def body(state, xs):
         z, u, t = xs
         p = _merge(fixed, params_fn(state))
-        out = flat.detect(prog, kinds, fields, sigma, z, p, index, test, table, n_nodes)
+        out = flat.detect(prog, flat.Args(kinds, fields, sigma, z, p, index, test, table, n_nodes))
         rej, stat, dof, thr, est, var = (a.T for a in out)  # [B, n_nodes] each
         new = update_fn(state, Step(est, var, rej, z, u, t))
         kept = (rej, state) + ((stat, dof, thr, est, var) if keep_all else ())
