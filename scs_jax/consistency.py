@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from .parity import fold, node_wls, node_wls_columns
+from .parity import NodeFit, fold, node_wls, node_wls_columns, where
 from .stats import _concrete, chi2_threshold
 
 __all__ = ["AbstractConsistencyTest", "ChiSquare", "FixedThreshold", "Percent"]
@@ -60,6 +60,16 @@ class AbstractConsistencyTest(eqx.Module):
         stat, dof = jax.vmap(self.statistic)(*flat)
         return stat.reshape(shape), dof.reshape(shape)
 
+    def fit_columns(
+        self, values: Sequence[Array], variances: Sequence[Array], valid: Sequence[Array]
+    ) -> tuple[Array, Array, NodeFit]:
+        """`statistic_columns` and the node's WLS fit (`parity.node_wls_columns`: the
+        estimate and variance a detection reports) of the same values. ChiSquare's
+        statistic is that fit's, so it overrides this to compute it once (the
+        spacecraft's detection traced it twice)."""
+        stat, dof = self.statistic_columns(values, variances, valid)
+        return stat, dof, node_wls_columns(values, variances, valid)
+
     def __call__(self, values: Array, variances: Array, valid: Array) -> tuple[Array, Array]:
         stat, dof = self.statistic(values, variances, valid)
         return (dof >= 1) & (stat > self.threshold(jnp.maximum(dof, 1))), stat
@@ -86,6 +96,10 @@ class ChiSquare(AbstractConsistencyTest):
         fit = node_wls_columns(values, variances, valid)
         return fit.statistic, fit.dof
 
+    def fit_columns(self, values, variances, valid):
+        fit = node_wls_columns(values, variances, valid)
+        return fit.statistic, fit.dof, fit
+
     def threshold(self, dof):
         dtype = jnp.result_type(jnp.asarray(self.pfa), float)
         return chi2_threshold(self.pfa, jnp.asarray(dof, dtype))
@@ -101,17 +115,17 @@ def _range(values: Array, valid: Array) -> Array:
 
 def _range_columns(values, valid) -> tuple[Array, Array]:
     """`_range` and the valid count over columns (a node's values as m arrays)."""
-    hi = fold(jnp.maximum, [jnp.where(a, x, -jnp.inf) for x, a in zip(values, valid, strict=True)])
-    lo = fold(jnp.minimum, [jnp.where(a, x, jnp.inf) for x, a in zip(values, valid, strict=True)])
+    hi = fold(jnp.maximum, [where(a, x, -jnp.inf) for x, a in zip(values, valid, strict=True)])
+    lo = fold(jnp.minimum, [where(a, x, jnp.inf) for x, a in zip(values, valid, strict=True)])
     count = fold(operator.add, [a.astype(jnp.int32) for a in valid])
     spread = hi - lo
-    return jnp.where(count >= 2, jnp.where(jnp.isnan(spread), jnp.inf, spread), 0.0), count
+    return where(count >= 2, where(jnp.isnan(spread), jnp.inf, spread), 0.0), count
 
 
 def _percent(rng: Array, mean: Array) -> Array:
     """100 · range / |mean|; a zero mean is rejected iff the range is > 0."""
-    safe = jnp.where(mean > 0, mean, 1.0)
-    return jnp.where(mean > 0, 100 * rng / safe, jnp.where(rng > 0, jnp.inf, 0.0))
+    safe = where(mean > 0, mean, 1.0)
+    return where(mean > 0, 100 * rng / safe, where(rng > 0, jnp.inf, 0.0))
 
 
 def _dof(valid: Array) -> Array:
@@ -163,9 +177,7 @@ class Percent(AbstractConsistencyTest):
 
     def statistic_columns(self, values, variances, valid):
         rng, count = _range_columns(values, valid)
-        total = fold(
-            operator.add, [jnp.where(a, x, 0.0) for x, a in zip(values, valid, strict=True)]
-        )
+        total = fold(operator.add, [where(a, x, 0.0) for x, a in zip(values, valid, strict=True)])
         mean = jnp.abs(total / jnp.maximum(count, 1).astype(rng.dtype))
         return _percent(rng, mean), jnp.maximum(count - 1, 0)
 

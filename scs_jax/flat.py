@@ -22,7 +22,7 @@ from jax import Array, lax
 
 from .consistency import AbstractConsistencyTest
 from .families import Kind
-from .parity import node_wls_columns
+from .parity import where
 from .program import Isolation, Program
 
 __all__ = ["Args", "detect", "detect_isolate", "isolate"]
@@ -40,7 +40,7 @@ def _initial(prog: Program, readings: Array, sigma: Array) -> Flat:
     rest = prog.n_rows - prog.n_sensors
     b = z.shape[1]
     sensors = jnp.stack(
-        [jnp.where(ok, z, 0.0), jnp.broadcast_to(sigma[:, None] ** 2, z.shape), ok.astype(z.dtype)]
+        [where(ok, z, 0.0), jnp.broadcast_to(sigma[:, None] ** 2, z.shape), ok.astype(z.dtype)]
     )
     zero, one = jnp.zeros((rest, b), z.dtype), jnp.ones((rest, b), z.dtype)
     others = jnp.stack([zero, one, zero])
@@ -89,7 +89,7 @@ def _best(flat: Flat, rows: Array):
     for c in range(1, rows.shape[-1]):
         m2, v2, a2 = gather(c)
         take = a2 & (~a | (v2 < v))
-        m, v, a = jnp.where(take, m2, m), jnp.where(take, v2, v), a | a2
+        m, v, a = where(take, m2, m), where(take, v2, v), a | a2
     return m, v, a
 
 
@@ -98,7 +98,7 @@ def _step(kind: Kind, fields: Mapping[str, Array], trial: frozenset, tables, fla
     ms, vs, a_s = _best(flat, sensors)  # [n, n_src, B]
     mr, vr, a_r = _best(flat, relations)
     # Sensor preference: propagation stops at a node with a usable reading.
-    x, v = jnp.where(a_s, ms, mr), jnp.where(a_s, vs, vr)
+    x, v = where(a_s, ms, mr), where(a_s, vs, vr)
     avail = jnp.all(a_s | a_r, axis=1)
     f = {name: _take(fields[name], member) for name in kind.fields}
     axes = {name: (0 if name in trial else None) for name in kind.fields}
@@ -107,9 +107,7 @@ def _step(kind: Kind, fields: Mapping[str, Array], trial: frozenset, tables, fla
         return jax.vmap(kind.output, in_axes=(axes, 1, 1))(fi, xi, vi)
 
     mean_o, var_o = jax.vmap(item)(f, x, v)
-    new = jnp.stack(
-        [jnp.where(avail, mean_o, 0.0), jnp.where(avail, var_o, 1.0), avail.astype(flat.dtype)]
-    )
+    new = jnp.stack([where(avail, mean_o, 0.0), where(avail, var_o, 1.0), avail.astype(flat.dtype)])
     return flat.at[:, out].set(new.astype(flat.dtype), mode="promise_in_bounds")
 
 
@@ -160,15 +158,17 @@ def _tests(prog: Program, flat: Flat, test: AbstractConsistencyTest, table: Arra
         z = [_take(mean, _col(rows, c)) for c in cols]
         s2 = [_take(var, _col(rows, c)) for c in cols]
         a = [_take(ok, _col(rows, c)) for c in cols]
-        stat, dof = test.statistic_columns(z, s2, a)
+        if fit:
+            stat, dof, wls = test.fit_columns(z, s2, a)
+        else:
+            stat, dof = test.statistic_columns(z, s2, a)
         # A chain of selects, not a gather per trial (XLA:CPU gathers elementwise).
         thr_node = _take(table.T, node)  # [T, max dof]
         thr = jnp.broadcast_to(_col(thr_node, 0)[:, None], dof.shape)
         for d in range(2, min(rows.shape[1], table.shape[0] + 1)):
-            thr = jnp.where(dof == d, _col(thr_node, d - 1)[:, None], thr)
+            thr = where(dof == d, _col(thr_node, d - 1)[:, None], thr)
         res = ((dof >= 1) & (stat > thr),)
         if fit:
-            wls = node_wls_columns(z, s2, a)
             res += (stat, dof, thr, wls.estimate, wls.variance)
         return res
 
@@ -232,7 +232,7 @@ def _node_stats(prog: Program, rej: Array, fit: tuple, table: Array, n_nodes: in
         fill(rej, False),
         fill(stat, 0.0),
         fill(dof, 0),
-        jnp.where(has, fill(thr, 0.0), thr0),
+        where(has, fill(thr, 0.0), thr0),
         fill(est, 0.0),
         fill(var, jnp.inf),
     )
@@ -299,8 +299,8 @@ def _pack(rej: Array, tests: Array, nodes: Array, n_words: int) -> Array:
         acc = jnp.zeros((tests.shape[0], rej.shape[1]), jnp.uint32)
         for k in range(tests.shape[1]):
             v = _col(nodes, k)
-            bit = jnp.where(v // 32 == w, jnp.uint32(1) << (v % 32).astype(jnp.uint32), 0)
-            acc = acc | jnp.where(_take(rej, _col(tests, k)), bit[:, None], jnp.uint32(0))
+            bit = where(v // 32 == w, jnp.uint32(1) << (v % 32).astype(jnp.uint32), 0)
+            acc = acc | where(_take(rej, _col(tests, k)), bit[:, None], jnp.uint32(0))
         words.append(acc)
     return jnp.stack(words, axis=1)
 

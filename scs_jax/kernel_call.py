@@ -4,17 +4,22 @@ a call on the spacecraft's ~160 table leaves, as much as a 500-trial block's wor
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import concurrent.futures
+import contextvars
+import os
+import threading
+from collections.abc import Callable, Iterable
 from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import numpy as np
+from jax import lax
 
 from .consistency import AbstractConsistencyTest
 from .flat import Args
 
-__all__ = ["CPU_OPTIONS", "Fixed", "cache_size", "fixed", "run"]
+__all__ = ["CPU_OPTIONS", "THREADS", "Fixed", "cache_size", "fixed", "in_threads", "run", "threads"]
 
 
 class _Static:
@@ -90,7 +95,9 @@ def _unpack(arrays: dict, static: _Static):
         if not isinstance(s, _Slot):
             return s
         size = int(np.prod(s.shape))
-        return arrays[s.dtype][s.offset : s.offset + size].reshape(s.shape)
+        # lax, not jnp indexing: ~370 leaves, each traced once per compile.
+        part = lax.slice(arrays[s.dtype], (s.offset,), (s.offset + size,))
+        return lax.reshape(part, s.shape)
 
     return jax.tree.unflatten(static.treedef, [leaf(s) for s in static.leaves])
 
@@ -123,3 +130,50 @@ def run(fn: Callable, fix: Fixed, readings, params, test: AbstractConsistencyTes
 def cache_size() -> int:
     """Compiled family kernels in this process (for tests of recompilation)."""
     return _jitted._cache_size() + _jitted_cpu._cache_size()
+
+
+THREADS: int | None = None
+"""Blocks of trials run at once (`in_threads`). None: one per CPU core when JAX runs on
+the CPU, one on an accelerator (whose calls already overlap by asynchronous dispatch)."""
+
+_pool: list = [None, 0]  # (executor, its workers)
+_pool_lock = threading.Lock()
+
+
+def threads() -> int:
+    """Blocks of trials run at once: `THREADS`, or the default it documents."""
+    if THREADS is not None:
+        return max(1, int(THREADS))
+    if jax.default_backend() != "cpu":
+        return 1
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def in_threads(fn: Callable, items: Iterable) -> list:
+    """[fn(x) for x in items], dispatched from `threads()` threads where that is more
+    than one; `fn` should return without waiting for its result (JAX's asynchronous
+    dispatch), so that each thread keeps calls queued.
+
+    XLA:CPU runs one call's small fusions on all cores with a lot of waiting between
+    them; calls dispatched from two threads run side by side. Measured on these 2 cores
+    (spacecraft kernel, 20 blocks of 512, one process, 9 rounds, minima): 1.59 µs per
+    trial from two threads against 2.18 from one (2.4-2.6 if each call is waited for).
+    The first item runs in this thread (it may compile; two threads would compile it
+    twice); the others each in a copy of this thread's context (`notices.quiet` holds).
+    """
+    items = list(items)
+    k = min(threads(), len(items) - 1)
+    if k < 2:
+        return [fn(x) for x in items]
+    with _pool_lock:
+        if _pool[1] != k:
+            if _pool[0] is not None:
+                _pool[0].shutdown(wait=False)
+            _pool[:] = [
+                concurrent.futures.ThreadPoolExecutor(k, thread_name_prefix="scs_jax"),
+                k,
+            ]
+        pool = _pool[0]
+    first = fn(items[0])
+    futures = [pool.submit(contextvars.copy_context().run, fn, x) for x in items[1:]]
+    return [first, *(f.result() for f in futures)]

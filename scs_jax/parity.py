@@ -26,8 +26,10 @@ import operator
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
-from jax import Array
+import numpy as np
+from jax import Array, lax
 
 __all__ = ["NodeFit", "ParityFit", "node_wls", "node_wls_columns", "parity"]
 
@@ -102,6 +104,40 @@ def fold(op: Callable[[Array, Array], Array], xs: Sequence[Array]) -> Array:
     return out
 
 
+def _fits(scalar, dtype) -> bool:
+    """Whether jnp.where would keep `dtype` with this Python scalar as the other operand."""
+    if isinstance(scalar, bool):
+        return dtype == np.bool_
+    if isinstance(scalar, int):
+        return dtype != np.bool_
+    return isinstance(scalar, float) and jnp.issubdtype(dtype, jnp.inexact)
+
+
+def where(cond: Array, x, y) -> Array:
+    """`jnp.where(cond, x, y)` as one `lax.select`, without the nested jit that each
+    `jnp.where` adds to a trace (~390 of them in the spacecraft's isolation kernel:
+    a tenth of its tracing and lowering). For a bool cond and operands of one dtype
+    (or Python scalars of the other's kind); anything else goes to `jnp.where`."""
+    arrays = [a for a in (x, y) if isinstance(a, jax.Array | np.ndarray)]
+    dtypes = {jnp.dtype(a.dtype) for a in arrays}
+    if len(dtypes) != 1 or jnp.dtype(getattr(cond, "dtype", np.float64)) != np.bool_:
+        return jnp.where(cond, x, y)
+    dtype = dtypes.pop()
+    for a in (x, y):
+        if not isinstance(a, jax.Array | np.ndarray) and not _fits(a, dtype):
+            return jnp.where(cond, x, y)
+    shape = np.broadcast_shapes(*(np.shape(a) for a in (cond, x, y)))
+
+    def full(a):
+        if not isinstance(a, jax.Array | np.ndarray):
+            return lax.full(shape, a, dtype)
+        if a.shape == shape:
+            return a
+        return lax.broadcast_in_dim(a, shape, tuple(range(len(shape) - a.ndim, len(shape))))
+
+    return lax.select(full(cond), full(x), full(y))
+
+
 def node_wls_columns(
     values: Sequence[Array], variances: Sequence[Array], valid: Sequence[Array]
 ) -> NodeFit:
@@ -109,41 +145,32 @@ def node_wls_columns(
     batch of nodes and trials): the same formulas, reductions unrolled into elementwise
     folds, so that XLA fuses the whole test into one loop instead of a reduction per
     sum. Fields of the result have that shape."""
-    z = [jnp.where(a, x, 0.0) for x, a in zip(values, valid, strict=True)]
+    z = [where(a, x, 0.0) for x, a in zip(values, valid, strict=True)]
     exact = [a & (s == 0) for s, a in zip(variances, valid, strict=True)]
     noisy = [a & ~e for a, e in zip(valid, exact, strict=True)]
     w = [
-        jnp.where(nz, jnp.where(s > 0, 1.0 / jnp.where(nz, s, 1.0), jnp.nan), 0.0)
+        where(nz, where(s > 0, 1.0 / where(nz, s, 1.0), jnp.nan), 0.0)
         for s, nz in zip(variances, noisy, strict=True)
     ]
     add = operator.add
     w_sum = fold(add, w)
     n_exact = fold(add, [e.astype(jnp.int32) for e in exact])
-    x_wls = fold(add, [wi * zi for wi, zi in zip(w, z, strict=True)]) / jnp.where(
-        w_sum > 0, w_sum, 1.0
-    )
-    x_exact = fold(add, [jnp.where(e, zi, 0.0) for e, zi in zip(exact, z, strict=True)])
+    x_wls = fold(add, [wi * zi for wi, zi in zip(w, z, strict=True)]) / where(w_sum > 0, w_sum, 1.0)
+    x_exact = fold(add, [where(e, zi, 0.0) for e, zi in zip(exact, z, strict=True)])
     x_exact = x_exact / jnp.maximum(n_exact, 1).astype(z[0].dtype)
     has_exact = n_exact > 0
-    x_hat = jnp.where(has_exact, x_exact, x_wls)
+    x_hat = where(has_exact, x_exact, x_wls)
     d = fold(
         add,
-        [
-            jnp.where(nz, wi * (zi - x_hat) ** 2, 0.0)
-            for nz, wi, zi in zip(noisy, w, z, strict=True)
-        ],
+        [where(nz, wi * (zi - x_hat) ** 2, 0.0) for nz, wi, zi in zip(noisy, w, z, strict=True)],
     )
-    hi = fold(jnp.maximum, [jnp.where(e, zi, -jnp.inf) for e, zi in zip(exact, z, strict=True)])
-    lo = fold(jnp.minimum, [jnp.where(e, zi, jnp.inf) for e, zi in zip(exact, z, strict=True)])
-    scale = fold(
-        jnp.maximum, [jnp.where(e, jnp.abs(zi), 0.0) for e, zi in zip(exact, z, strict=True)]
-    )
+    hi = fold(jnp.maximum, [where(e, zi, -jnp.inf) for e, zi in zip(exact, z, strict=True)])
+    lo = fold(jnp.minimum, [where(e, zi, jnp.inf) for e, zi in zip(exact, z, strict=True)])
+    scale = fold(jnp.maximum, [where(e, jnp.abs(zi), 0.0) for e, zi in zip(exact, z, strict=True)])
     tol = 64 * jnp.finfo(z[0].dtype).eps * jnp.maximum(scale, 1.0)
     conflict = (n_exact >= 2) & ~(hi - lo <= tol)  # a NaN spread conflicts
-    d = jnp.where(conflict | jnp.isnan(d), jnp.inf, d)
-    var_hat = jnp.where(
-        has_exact, 0.0, jnp.where(w_sum > 0, 1.0 / jnp.where(w_sum > 0, w_sum, 1.0), jnp.inf)
-    )
+    d = where(conflict | jnp.isnan(d), jnp.inf, d)
+    var_hat = where(has_exact, 0.0, where(w_sum > 0, 1.0 / where(w_sum > 0, w_sum, 1.0), jnp.inf))
     dof = jnp.maximum(fold(add, [a.astype(jnp.int32) for a in valid]) - 1, 0)
     return NodeFit(x_hat, var_hat.astype(z[0].dtype), d, dof)
 
@@ -160,18 +187,18 @@ def parity(H: Array, values: Array, variances: Array, valid: Array) -> ParityFit
     H_e need no special case). dof = M_valid − rank(H_valid).
     """
     m, n = H.shape
-    z = jnp.where(valid, values, 0.0)
+    z = where(valid, values, 0.0)
     exact = valid & (variances == 0)
     noisy = valid & ~exact
-    w = jnp.where(noisy, 1.0 / jnp.where(noisy, variances, 1.0), 0.0)
-    he = jnp.where(exact[:, None], H, 0.0)
+    w = where(noisy, 1.0 / where(noisy, variances, 1.0), 0.0)
+    he = where(exact[:, None], H, 0.0)
     kkt = jnp.block([[H.T @ (w[:, None] * H), he.T], [he, jnp.zeros((m, m), H.dtype)]])
-    rhs = jnp.concatenate([H.T @ (w * z), jnp.where(exact, z, 0.0)])
+    rhs = jnp.concatenate([H.T @ (w * z), where(exact, z, 0.0)])
     x_hat = (jnp.linalg.pinv(kkt) @ rhs)[:n]
-    f = jnp.where(valid, z - H @ x_hat, 0.0)
+    f = where(valid, z - H @ x_hat, 0.0)
     d = jnp.sum(w * f**2)
-    exact_res = jnp.max(jnp.where(exact, jnp.abs(f), 0.0), initial=0.0)
-    d = jnp.where(exact_res > 1e3 * _exact_tol(z, exact), jnp.inf, d)
-    rank = jnp.linalg.matrix_rank(jnp.where(valid[:, None], H, 0.0))
+    exact_res = jnp.max(where(exact, jnp.abs(f), 0.0), initial=0.0)
+    d = where(exact_res > 1e3 * _exact_tol(z, exact), jnp.inf, d)
+    rank = jnp.linalg.matrix_rank(where(valid[:, None], H, 0.0))
     dof = jnp.maximum(jnp.sum(valid, dtype=jnp.int32) - rank.astype(jnp.int32), 0)
     return ParityFit(x_hat, f, d, dof)

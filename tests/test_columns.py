@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from scs_jax.consistency import AbstractConsistencyTest, ChiSquare, FixedThreshold, Percent
-from scs_jax.parity import node_wls, node_wls_columns
+from scs_jax.parity import node_wls, node_wls_columns, where
 
 
 def _nodes(rng, n, m):
@@ -69,3 +69,47 @@ def test_statistic_columns_equals_statistic(test, m):
     assert stat.shape == dof.shape == (20, 15)
     np.testing.assert_array_equal(np.asarray(stat).ravel(), np.asarray(want_stat))
     np.testing.assert_array_equal(np.asarray(dof).ravel(), np.asarray(want_dof))
+
+
+@pytest.mark.parametrize(
+    "test", [ChiSquare(0.01), FixedThreshold(0.5), Percent(10.0), _Spread()], ids=type
+)
+def test_fit_columns_is_the_statistic_and_the_wls_fit(test):
+    # The kernels' nodes that report an estimate call fit_columns once; ChiSquare's
+    # override reuses its fit, the default computes node_wls_columns beside the test.
+    rng = np.random.default_rng(7)
+    cols = [_columns(jnp.asarray(a)) for a in _nodes(rng, 200, 3)]
+    stat, dof, fit = test.fit_columns(*cols)
+    want_stat, want_dof = test.statistic_columns(*cols)
+    want_fit = node_wls_columns(*cols)
+    np.testing.assert_array_equal(np.asarray(stat), np.asarray(want_stat))
+    np.testing.assert_array_equal(np.asarray(dof), np.asarray(want_dof))
+    for name in ("estimate", "variance", "statistic", "dof"):
+        np.testing.assert_array_equal(
+            np.asarray(getattr(fit, name)), np.asarray(getattr(want_fit, name)), err_msg=name
+        )
+
+
+_F32, _I32 = np.float32, np.int32
+
+
+@pytest.mark.parametrize(
+    "x, y",
+    [
+        (np.arange(6, dtype=_F32).reshape(2, 3), 0.0),  # array and a float
+        (-np.inf, np.arange(3, dtype=_F32)),  # a float first, broadcast over rows
+        (np.arange(3, dtype=_I32), 7),  # int array, int scalar
+        (np.ones((2, 3), _F32), np.zeros((1, 3), _F32)),  # broadcast size-1 axis
+        (np.ones(3, bool), False),
+    ],
+)
+def test_where_is_jnp_where(x, y):
+    # parity.where is lax.select where that gives jnp.where's result; dtype included.
+    # (Mixed kinds, which it leaves to jnp.where, are errors under strict promotion.)
+    cond = np.array([[True, False, True], [False, False, True]])
+    xs, ys = (jnp.asarray(a) if isinstance(a, np.ndarray) else a for a in (x, y))
+    got, want = where(jnp.asarray(cond), xs, ys), jnp.where(cond, xs, ys)
+    assert got.dtype == want.dtype and got.shape == want.shape
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    traced = jax.jit(lambda c, a: where(c, a, ys))(cond, xs)
+    np.testing.assert_array_equal(np.asarray(traced), np.asarray(want))

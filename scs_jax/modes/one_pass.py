@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from .. import lanes
+from .. import kernel_call, lanes
 from ..consistency import AbstractConsistencyTest
 from ..messages import cast, relation_output, select, with_fields
 from ..model import CompiledModel
@@ -317,14 +317,16 @@ def _blockwise(kernel, readings, params, size: int, place, axis: int = 0):
     """kernel over fixed blocks of `size` trials (the last padded by repetition), so it
     compiles once whatever the batch size; its outputs (trials on `axis`) joined as
     NumPy arrays. Splitting, padding and joining happen on the host: on the device each
-    new batch size would compile its own slices."""
+    new batch size would compile its own slices. On the CPU, blocks run on
+    `kernel_call.threads()` threads."""
     n = readings.shape[0]
     readings, params = jax.tree.map(np.asarray, (readings, params))
-    outs = []
-    for start in range(0, n, size):
+
+    def block(start):
         take = np.minimum(np.arange(start, start + size), n - 1)
-        sub = jax.tree.map(lambda a, take=take: a[take], (readings, params))
-        outs.append(kernel(*place(sub)))
+        return kernel(*place(jax.tree.map(lambda a: a[take], (readings, params))))
+
+    outs = kernel_call.in_threads(block, range(0, n, size))
 
     def join(*parts):
         return np.concatenate([np.asarray(x) for x in parts], axis=axis)[

@@ -1,0 +1,81 @@
+"""`kernel_call.in_threads`: blocks of trials dispatched from several threads give the
+same results, in order, as one thread; the caller's context holds in the workers."""
+
+import contextvars
+import threading
+
+import numpy as np
+import pytest
+
+from scs_jax import engine, kernel_call
+from scs_jax.examples import adder_gains, adder_gains_readings
+
+_tag = contextvars.ContextVar("tag", default="unset")
+
+
+def test_in_threads_keeps_order_and_context(monkeypatch):
+    monkeypatch.setattr(kernel_call, "THREADS", 3)
+    seen = []
+
+    def fn(x):
+        seen.append((x, threading.current_thread().name, _tag.get()))
+        return x * x
+
+    token = _tag.set("caller")
+    try:
+        out = kernel_call.in_threads(fn, range(12))
+    finally:
+        _tag.reset(token)
+    assert out == [x * x for x in range(12)]
+    names = {x: name for x, name, _ in seen}
+    assert names[0] == threading.current_thread().name  # the first may compile: here
+    assert all(names[x].startswith("scs_jax") for x in range(1, 12))
+    assert {tag for _, _, tag in seen} == {"caller"}
+
+
+def test_in_threads_raises_a_worker_error(monkeypatch):
+    monkeypatch.setattr(kernel_call, "THREADS", 2)
+
+    def fn(x):
+        if x == 3:
+            raise ValueError("block 3")
+        return x
+
+    with pytest.raises(ValueError, match="block 3"):
+        kernel_call.in_threads(fn, range(5))
+
+
+def test_threads_default_and_override(monkeypatch):
+    monkeypatch.setattr(kernel_call, "THREADS", None)
+    assert kernel_call.threads() >= 1  # the CPU cores here (tests run on the CPU)
+    monkeypatch.setattr(kernel_call, "THREADS", 0)
+    assert kernel_call.threads() == 1
+
+
+@pytest.mark.parametrize("candidates", ["singles", "pairs"])
+def test_diagnose_in_threads_equals_one_thread(monkeypatch, candidates):
+    # 9,000 trials: three blocks of 4,096 on this model; NaNs give two schedules.
+    model = adder_gains(sigma=0.1)
+    rng = np.random.default_rng(5)
+    n = 9000
+    r = adder_gains_readings(10.0).repeat(n, 0) + rng.normal(0, 0.1, (n, 5))
+    r[rng.random(n) < 0.2, 4] += 1.0
+    r[rng.random(n) < 0.05, 2] = np.nan
+    real, sizes = kernel_call.in_threads, []
+
+    def spy(fn, items):
+        items = list(items)
+        sizes.append(len(items))
+        return real(fn, items)
+
+    monkeypatch.setattr(kernel_call, "in_threads", spy)
+    runs = []
+    for k in (1, 2):
+        monkeypatch.setattr(kernel_call, "THREADS", k)
+        runs.append(engine.diagnose(model, r, pfa=0.01, candidates=candidates))
+    a, b = runs
+    assert max(sizes) >= 3  # several blocks: the workers ran some
+    assert 0 < int(np.sum(a.detected)) < n and np.any(a.suspects)
+    np.testing.assert_array_equal(np.asarray(a.suspects), np.asarray(b.suspects))
+    np.testing.assert_array_equal(np.asarray(a.nodes.reject), np.asarray(b.nodes.reject))
+    np.testing.assert_array_equal(np.asarray(a.nodes.estimate), np.asarray(b.nodes.estimate))
