@@ -151,15 +151,17 @@ def threads() -> int:
 
 def in_threads(fn: Callable, items: Iterable) -> list:
     """[fn(x) for x in items], dispatched from `threads()` threads where that is more
-    than one; `fn` should return without waiting for its result (JAX's asynchronous
-    dispatch), so that each thread keeps calls queued.
+    than one. `fn` should return without waiting for its result (JAX dispatches
+    asynchronously): each thread dispatches its share of the items, then waits for them.
 
     XLA:CPU runs one call's small fusions on all cores with a lot of waiting between
     them; calls dispatched from two threads run side by side. Measured on these 2 cores
-    (spacecraft kernel, 20 blocks of 512, one process, 9 rounds, minima): 1.59 µs per
-    trial from two threads against 2.18 from one (2.4-2.6 if each call is waited for).
-    The first item runs in this thread (it may compile; two threads would compile it
-    twice); the others each in a copy of this thread's context (`notices.quiet` holds).
+    (spacecraft kernel, 20 blocks of 512, one process, 15 rounds, medians): 1.41 µs
+    per trial from two threads against 1.83 from one. Each thread takes every k-th
+    item (the last, padded block is spread); handing out one item at a time gained
+    less (1.81). The first item runs in this thread (it may compile; two threads would
+    compile it twice); the others in copies of this thread's context (`notices.quiet`
+    holds there).
     """
     items = list(items)
     k = min(threads(), len(items) - 1)
@@ -174,6 +176,14 @@ def in_threads(fn: Callable, items: Iterable) -> list:
                 k,
             ]
         pool = _pool[0]
+
+    def share(part):
+        return jax.block_until_ready([fn(x) for x in part])
+
     first = fn(items[0])
-    futures = [pool.submit(contextvars.copy_context().run, fn, x) for x in items[1:]]
-    return [first, *(f.result() for f in futures)]
+    rest = items[1:]
+    futures = [pool.submit(contextvars.copy_context().run, share, rest[i::k]) for i in range(k)]
+    out = [None] * len(rest)
+    for i, f in enumerate(futures):
+        out[i::k] = f.result()
+    return [first, *out]
