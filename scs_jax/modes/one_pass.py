@@ -323,8 +323,11 @@ def _blockwise(kernel, readings, params, size: int, place, axis: int = 0):
     readings, params = jax.tree.map(np.asarray, (readings, params))
 
     def block(start):
-        take = np.minimum(np.arange(start, start + size), n - 1)
-        return kernel(*place(jax.tree.map(lambda a: a[take], (readings, params))))
+        if start + size <= n:  # a view, no copy
+            part = slice(start, start + size)
+        else:
+            part = np.minimum(np.arange(start, start + size), n - 1)
+        return kernel(*place(jax.tree.map(lambda a: a[part], (readings, params))))
 
     outs = kernel_call.in_threads(block, range(0, n, size))
 
