@@ -136,7 +136,7 @@ THREADS: int | None = None
 """Blocks of trials run at once (`in_threads`). None: one per CPU core when JAX runs on
 the CPU, one on an accelerator (whose calls already overlap by asynchronous dispatch)."""
 
-_pool: list = [None, 0]  # (executor, its workers)
+_pool: list = [None, 0, 0]  # executor, its workers, the process that started it
 _pool_lock = threading.Lock()
 
 
@@ -168,13 +168,12 @@ def in_threads(fn: Callable, items: Iterable) -> list:
     if k < 2:
         return [fn(x) for x in items]
     with _pool_lock:
-        if _pool[1] != k:
-            if _pool[0] is not None:
+        # A forked child (a process pool's worker) has the executor but not its threads.
+        if _pool[1:] != [k, os.getpid()]:
+            if _pool[0] is not None and _pool[2] == os.getpid():
                 _pool[0].shutdown(wait=False)
-            _pool[:] = [
-                concurrent.futures.ThreadPoolExecutor(k, thread_name_prefix="scs_jax"),
-                k,
-            ]
+            pool = concurrent.futures.ThreadPoolExecutor(k, thread_name_prefix="scs_jax")
+            _pool[:] = [pool, k, os.getpid()]
         pool = _pool[0]
 
     def share(part):
