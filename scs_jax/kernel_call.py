@@ -153,36 +153,38 @@ def in_threads(fn: Callable, items: Iterable) -> list:
     """[fn(x) for x in items], dispatched from `threads()` threads where that is more
     than one. `fn` should return without waiting for its result (JAX dispatches
     asynchronously): each thread dispatches its share of the items, then waits for them.
+    This thread takes a share too.
 
     XLA:CPU runs one call's small fusions on all cores with a lot of waiting between
     them; calls dispatched from two threads run side by side. Measured on these 2 cores
     (spacecraft kernel, 20 blocks of 512, one process, 15 rounds, medians): 1.41 µs
     per trial from two threads against 1.83 from one. Each thread takes every k-th
-    item (the last, padded block is spread); handing out one item at a time gained
-    less (1.81). The first item runs in this thread (it may compile; two threads would
-    compile it twice); the others in copies of this thread's context (`notices.quiet`
+    item; handing out one item at a time gained less (1.81). The first item is
+    dispatched here before the other threads start (it may compile; two threads would
+    compile it twice); they run in copies of this thread's context (`notices.quiet`
     holds there).
     """
     items = list(items)
-    k = min(threads(), len(items) - 1)
+    k = min(threads(), len(items))
     if k < 2:
         return [fn(x) for x in items]
+    workers = threads() - 1
     with _pool_lock:
         # A forked child (a process pool's worker) has the executor but not its threads.
-        if _pool[1:] != [k, os.getpid()]:
+        if _pool[1:] != [workers, os.getpid()]:
             if _pool[0] is not None and _pool[2] == os.getpid():
                 _pool[0].shutdown(wait=False)
-            pool = concurrent.futures.ThreadPoolExecutor(k, thread_name_prefix="scs_jax")
-            _pool[:] = [pool, k, os.getpid()]
+            pool = concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="scs_jax")
+            _pool[:] = [pool, workers, os.getpid()]
         pool = _pool[0]
 
     def share(part):
         return jax.block_until_ready([fn(x) for x in part])
 
-    first = fn(items[0])
-    rest = items[1:]
-    futures = [pool.submit(contextvars.copy_context().run, share, rest[i::k]) for i in range(k)]
-    out = [None] * len(rest)
-    for i, f in enumerate(futures):
+    out = [None] * len(items)
+    out[0] = fn(items[0])  # compiled here, before any other thread calls fn
+    futures = [pool.submit(contextvars.copy_context().run, share, items[i::k]) for i in range(1, k)]
+    out[k::k] = share(items[k::k])
+    for i, f in enumerate(futures, 1):
         out[i::k] = f.result()
-    return [first, *out]
+    return out

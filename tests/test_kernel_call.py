@@ -28,8 +28,11 @@ def test_in_threads_keeps_order_and_context(monkeypatch):
         _tag.reset(token)
     assert out == [x * x for x in range(12)]
     names = {x: name for x, name, _ in seen}
-    assert names[0] == threading.current_thread().name  # the first may compile: here
-    assert all(names[x].startswith("scs_jax") for x in range(1, 12))
+    # Every third item here (the first, which may compile, among them), the others in
+    # the two workers.
+    here = threading.current_thread().name
+    assert all((names[x] == here) == (x % 3 == 0) for x in range(12)), names
+    assert all(names[x].startswith("scs_jax") for x in range(12) if x % 3)
     assert {tag for _, _, tag in seen} == {"caller"}
 
 
