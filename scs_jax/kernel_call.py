@@ -120,9 +120,16 @@ _jitted = jax.jit(_call, static_argnums=_STATIC)
 _jitted_cpu = jax.jit(_call, static_argnums=_STATIC, compiler_options=CPU_OPTIONS)
 
 
+_last_test: tuple = (None, None, None)  # test, its arrays, its static part (rebound whole)
+
+
 def run(fn: Callable, fix: Fixed, readings, params, test: AbstractConsistencyTest, table):
     """fn (`detect`, `isolate` or `detect_isolate`) jitted on a block of trials."""
-    test_arrays, test_static = _split(test)
+    global _last_test
+    hit = _last_test
+    if hit[0] is not test:  # a diagnose call's blocks share one test: split it once
+        hit = _last_test = (test, *_split(test))
+    _, test_arrays, test_static = hit
     jitted = _jitted_cpu if jax.default_backend() == "cpu" else _jitted
     return jitted(fn, fix.static, test_static, fix.arrays, test_arrays, readings, params, table)
 
