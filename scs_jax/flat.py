@@ -93,7 +93,8 @@ def _best(flat: Flat, rows: Array):
     return m, v, a
 
 
-def _step(kind: Kind, fields: Mapping[str, Array], trial: frozenset, tables, flat: Flat) -> Flat:
+def _step(kind: Kind, fields: Mapping[str, Array], trial: frozenset, tables, flat: Flat):
+    """One kind's items of a level: (their output rows [n], values [3, n, B])."""
     member, sensors, relations, out = tables
     ms, vs, a_s = _best(flat, sensors)  # [n, n_src, B]
     mr, vr, a_r = _best(flat, relations)
@@ -108,17 +109,22 @@ def _step(kind: Kind, fields: Mapping[str, Array], trial: frozenset, tables, fla
 
     mean_o, var_o = jax.vmap(item)(f, x, v)
     new = jnp.stack([where(avail, mean_o, 0.0), where(avail, var_o, 1.0), avail.astype(flat.dtype)])
-    return flat.at[:, out].set(new.astype(flat.dtype), mode="promise_in_bounds")
+    return out, new.astype(flat.dtype)
 
 
 def _propagate(prog: Program, kinds, fields, trial, flat: Flat) -> Flat:
     for segment in prog.segments:
 
         def level(flat, tables, segment=segment):
-            for steps, t in zip(segment, tables, strict=True):
-                k = steps.kind
-                flat = _step(kinds[k], fields[k], trial.get(k, frozenset()), t, flat)
-            return flat
+            # A level's items read only earlier levels: one scatter for all its kinds
+            # (XLA:CPU expands each scatter into a loop, and each loop costs compile).
+            outs = [
+                _step(kinds[s.kind], fields[s.kind], trial.get(s.kind, frozenset()), t, flat)
+                for s, t in zip(segment, tables, strict=True)
+            ]
+            rows = jnp.concatenate([o for o, _ in outs]) if len(outs) > 1 else outs[0][0]
+            new = jnp.concatenate([v for _, v in outs], axis=1) if len(outs) > 1 else outs[0][1]
+            return flat.at[:, rows].set(new, mode="promise_in_bounds")
 
         tables = tuple((s.member, s.sensors, s.relations, s.out) for s in segment)
         if segment[0].member.shape[0] == 1:
