@@ -17,7 +17,7 @@ import numpy as np
 import scipy.stats
 from jax import Array
 
-from .consistency import AbstractConsistencyTest, ChiSquare
+from .consistency import AbstractConsistencyTest, ChiSquare, FixedThreshold, Percent
 from .jaxconfig import default_cache
 from .model import CompiledModel
 from .model._model import RedundancyWarning
@@ -223,7 +223,15 @@ def _check_inputs(model, readings, pfa, test, mode: AbstractMode):
 _SHAPES: dict = {}  # threshold shape by the test's structure and leaf shapes
 
 
+# The built-in tests' thresholds have their parameter's shape: no trace needed (an
+# `eval_shape` of the chi-square inverse costs ~50-80 ms on a first call).
+_PARAMETER = {ChiSquare: "pfa", FixedThreshold: "threshold_value", Percent: "threshold_value"}
+
+
 def _threshold_shape(test) -> tuple[int, ...]:
+    name = _PARAMETER.get(type(test))
+    if name is not None:
+        return tuple(np.shape(getattr(test, name)))
     leaves, treedef = jax.tree.flatten(test)
     key = (treedef, tuple((jnp.shape(x), jnp.result_type(x).name) for x in leaves))
     if key not in _SHAPES:

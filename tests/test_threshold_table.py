@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
+from scs_jax import _inputs
 from scs_jax._inputs import _chi2_table, _threshold_kernel, _thresholds
-from scs_jax.consistency import ChiSquare
+from scs_jax.consistency import ChiSquare, FixedThreshold, Percent
 
 PFA = np.array([1e-9, 1e-4, 0.003, 0.01, 0.2, 0.5, 0.9])
 
@@ -49,3 +50,22 @@ def test_unresolvable_pfas_give_infinite_and_zero_thresholds_as_the_kernel_does(
             _threshold_kernel(ChiSquare(jnp.asarray([1e-320, 1e-300])), jnp.dtype("float64"), 1, 2)
         )
     assert np.isinf(k[0, 0])
+
+
+@pytest.mark.parametrize(
+    "test",
+    [
+        ChiSquare(0.01),
+        ChiSquare(np.full(7, 0.01)),
+        ChiSquare([0.01, 0.02]),
+        FixedThreshold(1.0),
+        FixedThreshold(np.ones(4)),
+        Percent(np.ones(2)),
+    ],
+    ids=repr,
+)
+def test_threshold_shape_of_the_built_in_tests_is_what_tracing_gives(test):
+    # `_inputs._threshold_shape` reads the built-in tests' parameter shape instead of
+    # tracing `threshold`; the traced shape is the oracle.
+    dof = jax.ShapeDtypeStruct((), jnp.int32)
+    assert _inputs._threshold_shape(test) == jax.eval_shape(test.threshold, dof).shape
