@@ -93,8 +93,7 @@ class ChiSquare(AbstractConsistencyTest):
         return fit.statistic, fit.dof
 
     def statistic_columns(self, values, variances, valid):
-        fit = node_wls_columns(values, variances, valid)
-        return fit.statistic, fit.dof
+        return self.fit_columns(values, variances, valid)[:2]
 
     def fit_columns(self, values, variances, valid):
         fit = node_wls_columns(values, variances, valid)

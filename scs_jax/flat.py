@@ -12,6 +12,7 @@ model with the same kinds and structure reuses the compiled kernels
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Mapping
 from typing import NamedTuple
 
@@ -22,7 +23,7 @@ from jax import Array, lax
 
 from .consistency import AbstractConsistencyTest
 from .families import Kind
-from .parity import where
+from .parity import fold, where
 from .program import Isolation, Program
 
 __all__ = ["Args", "detect", "detect_isolate", "isolate"]
@@ -118,13 +119,16 @@ def _propagate(prog: Program, kinds, fields, trial, flat: Flat) -> Flat:
         def level(flat, tables, segment=segment):
             # A level's items read only earlier levels: one scatter for all its kinds
             # (XLA:CPU expands each scatter into a loop, and each loop costs compile).
-            outs = [
-                _step(kinds[s.kind], fields[s.kind], trial.get(s.kind, frozenset()), t, flat)
-                for s, t in zip(segment, tables, strict=True)
-            ]
-            rows = jnp.concatenate([o for o, _ in outs]) if len(outs) > 1 else outs[0][0]
-            new = jnp.concatenate([v for _, v in outs], axis=1) if len(outs) > 1 else outs[0][1]
-            return flat.at[:, rows].set(new, mode="promise_in_bounds")
+            rows, new = zip(
+                *(
+                    _step(kinds[s.kind], fields[s.kind], trial.get(s.kind, frozenset()), t, flat)
+                    for s, t in zip(segment, tables, strict=True)
+                ),
+                strict=True,
+            )
+            return flat.at[:, jnp.concatenate(rows)].set(
+                jnp.concatenate(new, axis=1), mode="promise_in_bounds"
+            )
 
         tables = tuple((s.member, s.sensors, s.relations, s.out) for s in segment)
         if segment[0].member.shape[0] == 1:
@@ -283,18 +287,13 @@ def _consistent(iso: Isolation, rej: Array, n_nodes: int) -> Array:
 def _sum(flags: Array, rows: Array) -> Array:
     """[m, B] int32: how many of flags[rows[i, :]] are set, for rows [m, K] (a chain of
     adds, no reduce)."""
-    out = _take(flags, _col(rows, 0)).astype(jnp.int32)
-    for k in range(1, rows.shape[1]):
-        out = out + _take(flags, _col(rows, k)).astype(jnp.int32)
-    return out
+    cols = range(rows.shape[1])
+    return fold(operator.add, [_take(flags, _col(rows, k)).astype(jnp.int32) for k in cols])
 
 
 def _any(rej: Array, tests: Array) -> Array:
     """[n, B]: any reject among each row of tests [n, K] (a chain of ORs, no reduce)."""
-    out = _take(rej, _col(tests, 0))
-    for k in range(1, tests.shape[1]):
-        out = out | _take(rej, _col(tests, k))
-    return out
+    return fold(operator.or_, [_take(rej, _col(tests, k)) for k in range(tests.shape[1])])
 
 
 def _pack(rej: Array, tests: Array, nodes: Array, n_words: int) -> Array:
@@ -337,5 +336,6 @@ def _pairs(iso: Isolation, rej, nominal, n_nodes) -> Array:
     either = (words_a & ma[..., None]) | (words_b & mb[..., None]) | (nom[None] & mn[..., None])
     pair_bad = jnp.any(either != 0, axis=1)
     if iso.joint.shape[0]:
-        pair_bad = pair_bad.at[iso.joint].set(pair_bad[iso.joint] | _any(rej, iso.joint_tests))
+        joint = _take(pair_bad, iso.joint) | _any(rej, iso.joint_tests)
+        pair_bad = pair_bad.at[iso.joint].set(joint)
     return pair_bad

@@ -172,10 +172,11 @@ def in_threads(fn: Callable, items: Iterable) -> list:
     holds there).
     """
     items = list(items)
-    k = min(threads(), len(items))
+    n = threads()
+    k = min(n, len(items))
     if k < 2:
         return [fn(x) for x in items]
-    workers = threads() - 1
+    workers = n - 1
     with _pool_lock:
         # A forked child (a process pool's worker) has the executor but not its threads.
         if _pool[1:] != [workers, os.getpid()]:
