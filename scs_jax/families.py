@@ -66,11 +66,13 @@ class Kind:
         rel = with_fields(self.component, fields).relations()[self.local]
 
         def f(x):
-            return rel.fn(*x)
+            y = rel.fn(*x)
+            return y, y
 
-        jac = jax.jacfwd(f)(x)
+        # The value as jacfwd's aux: the function is traced once, not twice.
+        jac, y = jax.jacfwd(f, has_aux=True)(x)
         q = rel.q(*x) if callable(rel.q) else rel.q
-        return f(x), jnp.sum(jac**2 * v) + q
+        return y, jnp.sum(jac**2 * v) + q
 
 
 class Families(NamedTuple):

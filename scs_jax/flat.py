@@ -84,13 +84,13 @@ def _best(flat: Flat, rows: Array):
         # slice was copied every level (a 99-gain chain's detection 4.9 -> 35 us).
         r = _col(rows, c)
         m, v, a = (_take(planes, r + p * n_rows) if p else _take(planes, r) for p in range(3))
-        return m, v, a > 0
+        return m, v, lax.gt(a, np.zeros((), a.dtype))
 
     m, v, a = gather(0)
     for c in range(1, rows.shape[-1]):
         m2, v2, a2 = gather(c)
-        take = a2 & (~a | (v2 < v))
-        m, v, a = where(take, m2, m), where(take, v2, v), a | a2
+        take = lax.bitwise_and(a2, lax.bitwise_or(lax.bitwise_not(a), lax.lt(v2, v)))
+        m, v, a = where(take, m2, m), where(take, v2, v), lax.bitwise_or(a, a2)
     return m, v, a
 
 
@@ -101,7 +101,7 @@ def _step(kind: Kind, fields: Mapping[str, Array], trial: frozenset, tables, fla
     mr, vr, a_r = _best(flat, relations)
     # Sensor preference: propagation stops at a node with a usable reading.
     x, v = where(a_s, ms, mr), where(a_s, vs, vr)
-    avail = jnp.all(a_s | a_r, axis=1)
+    avail = lax.reduce_and(lax.bitwise_or(a_s, a_r), (1,))
     f = {name: _take(fields[name], member) for name in kind.fields}
     axes = {name: (0 if name in trial else None) for name in kind.fields}
 
@@ -109,8 +109,11 @@ def _step(kind: Kind, fields: Mapping[str, Array], trial: frozenset, tables, fla
         return jax.vmap(kind.output, in_axes=(axes, 1, 1))(fi, xi, vi)
 
     mean_o, var_o = jax.vmap(item)(f, x, v)
-    new = jnp.stack([where(avail, mean_o, 0.0), where(avail, var_o, 1.0), avail.astype(flat.dtype)])
-    return out, new.astype(flat.dtype)
+    planes = (where(avail, mean_o, 0.0), where(avail, var_o, 1.0), avail)
+    new = lax.concatenate(
+        [lax.expand_dims(lax.convert_element_type(p, flat.dtype), (0,)) for p in planes], 0
+    )
+    return out, new
 
 
 def _propagate(prog: Program, kinds, fields, trial, flat: Flat) -> Flat:
@@ -174,9 +177,13 @@ def _tests(prog: Program, flat: Flat, test: AbstractConsistencyTest, table: Arra
             stat, dof = test.statistic_columns(z, s2, a)
         # A chain of selects, not a gather per trial (XLA:CPU gathers elementwise).
         thr_node = _take(table.T, node)  # [T, max dof]
-        thr = jnp.broadcast_to(_col(thr_node, 0)[:, None], dof.shape)
+
+        def per_node(d):  # dof d's threshold, [T] -> [T, B]
+            return lax.broadcast_in_dim(_col(thr_node, d - 1), dof.shape, (0,))
+
+        thr = per_node(1)
         for d in range(2, min(rows.shape[1], table.shape[0] + 1)):
-            thr = where(dof == d, _col(thr_node, d - 1)[:, None], thr)
+            thr = where(lax.eq(dof, np.asarray(d, dof.dtype)), per_node(d), thr)
         res = ((dof >= 1) & (stat > thr),)
         if fit:
             res += (stat, dof, thr, wls.estimate, wls.variance)

@@ -22,7 +22,6 @@ NaN (inf − inf) gives D = +inf with the dof unchanged, so the node rejects.
 
 from __future__ import annotations
 
-import operator
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
@@ -144,35 +143,52 @@ def node_wls_columns(
     """`node_wls` with the node's m values as m arrays of one shape (each [...]; a
     batch of nodes and trials): the same formulas, reductions unrolled into elementwise
     folds, so that XLA fuses the whole test into one loop instead of a reduction per
-    sum. Fields of the result have that shape."""
+    sum. Fields of the result have that shape.
+
+    Written in `lax` ops: each jnp operator is a nested jit whose Python overhead, for
+    the few hundred operations here, was a fifth of the first trace of a kernel."""
+    add, mul, div, and_ = lax.add, lax.mul, lax.div, lax.bitwise_and
+    dtype = values[0].dtype
+    # Constants of the operands' dtypes: lax does not promote (x64 makes 1 an int64).
+    f0, f1, i1, i2 = np.zeros((), dtype), np.ones((), dtype), np.int32(1), np.int32(2)
+
+    def count(flags):
+        return fold(add, [lax.convert_element_type(f, jnp.int32) for f in flags])
+
     z = [where(a, x, 0.0) for x, a in zip(values, valid, strict=True)]
-    exact = [a & (s == 0) for s, a in zip(variances, valid, strict=True)]
-    noisy = [a & ~e for a, e in zip(valid, exact, strict=True)]
+    exact = [and_(a, lax.eq(s, f0)) for s, a in zip(variances, valid, strict=True)]
+    noisy = [and_(a, lax.bitwise_not(e)) for a, e in zip(valid, exact, strict=True)]
     w = [
-        where(nz, where(s > 0, 1.0 / where(nz, s, 1.0), jnp.nan), 0.0)
+        where(nz, where(lax.gt(s, f0), div(f1, where(nz, s, 1.0)), jnp.nan), 0.0)
         for s, nz in zip(variances, noisy, strict=True)
     ]
-    add = operator.add
     w_sum = fold(add, w)
-    n_exact = fold(add, [e.astype(jnp.int32) for e in exact])
-    x_wls = fold(add, [wi * zi for wi, zi in zip(w, z, strict=True)]) / where(w_sum > 0, w_sum, 1.0)
+    positive = lax.gt(w_sum, f0)
+    n_exact = count(exact)
+    x_wls = div(
+        fold(add, [mul(wi, zi) for wi, zi in zip(w, z, strict=True)]), where(positive, w_sum, 1.0)
+    )
     x_exact = fold(add, [where(e, zi, 0.0) for e, zi in zip(exact, z, strict=True)])
-    x_exact = x_exact / jnp.maximum(n_exact, 1).astype(z[0].dtype)
-    has_exact = n_exact > 0
+    x_exact = div(x_exact, lax.convert_element_type(lax.max(n_exact, i1), dtype))
+    has_exact = lax.gt(n_exact, np.int32(0))
     x_hat = where(has_exact, x_exact, x_wls)
     d = fold(
         add,
-        [where(nz, wi * (zi - x_hat) ** 2, 0.0) for nz, wi, zi in zip(noisy, w, z, strict=True)],
+        [
+            where(nz, mul(wi, lax.integer_pow(lax.sub(zi, x_hat), 2)), 0.0)
+            for nz, wi, zi in zip(noisy, w, z, strict=True)
+        ],
     )
-    hi = fold(jnp.maximum, [where(e, zi, -jnp.inf) for e, zi in zip(exact, z, strict=True)])
-    lo = fold(jnp.minimum, [where(e, zi, jnp.inf) for e, zi in zip(exact, z, strict=True)])
-    scale = fold(jnp.maximum, [where(e, jnp.abs(zi), 0.0) for e, zi in zip(exact, z, strict=True)])
-    tol = 64 * jnp.finfo(z[0].dtype).eps * jnp.maximum(scale, 1.0)
-    conflict = (n_exact >= 2) & ~(hi - lo <= tol)  # a NaN spread conflicts
-    d = where(conflict | jnp.isnan(d), jnp.inf, d)
-    var_hat = where(has_exact, 0.0, where(w_sum > 0, 1.0 / where(w_sum > 0, w_sum, 1.0), jnp.inf))
-    dof = jnp.maximum(fold(add, [a.astype(jnp.int32) for a in valid]) - 1, 0)
-    return NodeFit(x_hat, var_hat.astype(z[0].dtype), d, dof)
+    hi = fold(lax.max, [where(e, zi, -jnp.inf) for e, zi in zip(exact, z, strict=True)])
+    lo = fold(lax.min, [where(e, zi, jnp.inf) for e, zi in zip(exact, z, strict=True)])
+    scale = fold(lax.max, [where(e, lax.abs(zi), 0.0) for e, zi in zip(exact, z, strict=True)])
+    tol = mul(np.asarray(64 * jnp.finfo(dtype).eps, dtype), lax.max(scale, f1))
+    # a NaN spread conflicts
+    conflict = and_(lax.ge(n_exact, i2), lax.bitwise_not(lax.le(lax.sub(hi, lo), tol)))
+    d = where(lax.bitwise_or(conflict, lax.ne(d, d)), jnp.inf, d)
+    var_hat = where(has_exact, 0.0, where(positive, div(f1, where(positive, w_sum, 1.0)), jnp.inf))
+    dof = lax.max(lax.sub(count(valid), i1), np.int32(0))
+    return NodeFit(x_hat, var_hat, d, dof)
 
 
 def parity(H: Array, values: Array, variances: Array, valid: Array) -> ParityFit:
