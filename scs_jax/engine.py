@@ -17,7 +17,7 @@ import jax
 import numpy as np
 from jax import Array
 
-from . import notices
+from . import kernel_call, notices
 from ._inputs import (  # noqa: F401  (_validate_params, _pfa_vector: used by modes, tests)
     PrecisionWarning,
     _check_inputs,
@@ -197,12 +197,23 @@ def diagnose(
         found, suspects = both
         detected = np.any(np.asarray(found.tests.reject), axis=-1)
     else:
+        # The isolation kernel compiles on a thread of its own while detection compiles
+        # and runs: XLA releases the GIL, and each compile leaves a core idle part of
+        # the time. Waited for whether or not a trial is detected (no thread outlives
+        # the call). Sharded kernels are placed per call: they compile when called.
+        ahead = None
+        if devices is None:
+            ahead = kernel_call.in_background(
+                mode.compile_isolation, model, readings, p, masks, test, table, chunk=chunk
+            )
         with notices.compiling((*shape, "detect"), "the detection kernel for this model"):
             found = mode.detect(model, readings, p, test, table, place)
         # Bookkeeping on the host (NumPy): jnp here would compile per batch size.
         detected = np.any(np.asarray(found.tests.reject), axis=-1)
         which = np.flatnonzero(detected) if compact else np.arange(readings.shape[0])
         with notices.compiling((*shape, masks.shape, chunk), "the isolation kernel for this model"):
+            if ahead is not None:
+                ahead.result()
             suspects = isolate_rows(
                 mode,
                 model,

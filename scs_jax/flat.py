@@ -83,7 +83,8 @@ def _best(flat: Flat, rows: Array):
         # Rows of the [3 * rows, B] view, not of a plane's slice: inside a scan the
         # slice was copied every level (a 99-gain chain's detection 4.9 -> 35 us).
         r = _col(rows, c)
-        m, v, a = (_take(planes, r + p * n_rows) if p else _take(planes, r) for p in range(3))
+        rows_of = (r, *(lax.add(r, np.asarray(p * n_rows, r.dtype)) for p in (1, 2)))
+        m, v, a = (_take(planes, x) for x in rows_of)
         return m, v, lax.gt(a, np.zeros((), a.dtype))
 
     m, v, a = gather(0)
@@ -135,7 +136,9 @@ def _propagate(prog: Program, kinds, fields, trial, flat: Flat) -> Flat:
 
         tables = tuple((s.member, s.sensors, s.relations, s.out) for s in segment)
         if segment[0].member.shape[0] == 1:
-            flat = level(flat, jax.tree.map(lambda a: a[0], tables))
+            flat = level(
+                flat, jax.tree.map(lambda a: lax.index_in_dim(a, 0, keepdims=False), tables)
+            )
         else:
             flat, _ = jax.lax.scan(lambda c, t, level=level: (level(c, t), None), flat, tables)
     return flat

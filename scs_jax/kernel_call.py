@@ -19,7 +19,18 @@ from jax import lax
 from .consistency import AbstractConsistencyTest
 from .flat import Args
 
-__all__ = ["CPU_OPTIONS", "THREADS", "Fixed", "cache_size", "fixed", "in_threads", "run", "threads"]
+__all__ = [
+    "CPU_OPTIONS",
+    "THREADS",
+    "Fixed",
+    "cache_size",
+    "compile_ahead",
+    "fixed",
+    "in_background",
+    "in_threads",
+    "run",
+    "threads",
+]
 
 
 class _Static:
@@ -123,15 +134,45 @@ _jitted_cpu = jax.jit(_call, static_argnums=_STATIC, compiler_options=CPU_OPTION
 _last_test: tuple = (None, None, None)  # test, its arrays, its static part (rebound whole)
 
 
-def run(fn: Callable, fix: Fixed, readings, params, test: AbstractConsistencyTest, table):
-    """fn (`detect`, `isolate` or `detect_isolate`) jitted on a block of trials."""
+def _jit_args(fn: Callable, fix: Fixed, readings, params, test: AbstractConsistencyTest, table):
+    """(the jitted `_call`, its arguments) for fn on a block of trials."""
     global _last_test
     hit = _last_test
     if hit[0] is not test:  # a diagnose call's blocks share one test: split it once
         hit = _last_test = (test, *_split(test))
     _, test_arrays, test_static = hit
     jitted = _jitted_cpu if jax.default_backend() == "cpu" else _jitted
-    return jitted(fn, fix.static, test_static, fix.arrays, test_arrays, readings, params, table)
+    return jitted, (fn, fix.static, test_static, fix.arrays, test_arrays, readings, params, table)
+
+
+def run(fn: Callable, fix: Fixed, readings, params, test: AbstractConsistencyTest, table):
+    """fn (`detect`, `isolate` or `detect_isolate`) jitted on a block of trials."""
+    jitted, args = _jit_args(fn, fix, readings, params, test, table)
+    return jitted(*args)
+
+
+def compile_ahead(fn: Callable, fix: Fixed, readings, params, test, table) -> None:
+    """Compile `run`'s kernel for a block like this one without running it: the compiled
+    kernel lands in the jit's cache, so a later `run` on blocks of the same shapes
+    starts at once."""
+    jitted, args = _jit_args(fn, fix, readings, params, test, table)
+    jitted.trace(*args).lower().compile()
+
+
+def in_background(fn: Callable, *args, **kwargs) -> concurrent.futures.Future:
+    """fn(*args, **kwargs) on a thread of its own (not `in_threads`' pool, whose
+    workers it would hold up), in a copy of this thread's context: its Future."""
+    future: concurrent.futures.Future = concurrent.futures.Future()
+    context = contextvars.copy_context()
+
+    def work():
+        try:
+            future.set_result(context.run(fn, *args, **kwargs))
+        except BaseException as e:  # re-raised by future.result()
+            future.set_exception(e)
+
+    threading.Thread(target=work, name="scs_jax-compile", daemon=True).start()
+    return future
 
 
 def cache_size() -> int:

@@ -9,6 +9,7 @@ import pytest
 
 from scs_jax import engine, kernel_call
 from scs_jax.examples import adder_gains, adder_gains_readings
+from scs_jax.modes import one_pass
 
 _tag = contextvars.ContextVar("tag", default="unset")
 
@@ -82,3 +83,49 @@ def test_diagnose_in_threads_equals_one_thread(monkeypatch, candidates):
     np.testing.assert_array_equal(np.asarray(a.suspects), np.asarray(b.suspects))
     np.testing.assert_array_equal(np.asarray(a.nodes.reject), np.asarray(b.nodes.reject))
     np.testing.assert_array_equal(np.asarray(a.nodes.estimate), np.asarray(b.nodes.estimate))
+
+
+def test_in_background_returns_raises_and_keeps_context():
+    def fn(x):
+        return x, _tag.get(), threading.current_thread().name
+
+    token = _tag.set("caller")
+    try:
+        ok = kernel_call.in_background(fn, 7)
+        bad = kernel_call.in_background(lambda: 1 / 0)
+    finally:
+        _tag.reset(token)
+    assert ok.result(timeout=30) == (7, "caller", "scs_jax-compile")
+    with pytest.raises(ZeroDivisionError):
+        bad.result(timeout=30)
+
+
+def test_pairs_isolation_kernel_compiles_ahead_once(monkeypatch):
+    # With pairs, diagnose detects, then isolates the detected trials: the isolation
+    # kernel compiles on its own thread meanwhile, and is not compiled again when called.
+    model = adder_gains(sigma=0.1)
+    rng = np.random.default_rng(9)
+    n = 600
+    r = adder_gains_readings(10.0).repeat(n, 0) + rng.normal(0, 0.1, (n, 5))
+    r[rng.random(n) < 0.3, 1] += 1.0
+    r[rng.random(n) < 0.1, 3] = np.nan
+    _, masks = engine.candidate_masks(model, "pairs")
+    parts = [rows for rows, _ in one_pass._parts(model, r, masks) if rows.size]
+    real, threads = kernel_call.compile_ahead, []
+
+    def spy(*args):
+        threads.append(threading.current_thread().name)
+        return real(*args)
+
+    monkeypatch.setattr(kernel_call, "compile_ahead", spy)
+    kernel_call._jitted_cpu.clear_cache()
+    a = engine.diagnose(model, r, pfa=0.01, candidates="pairs")
+    assert threads == ["scs_jax-compile"] * len(parts)
+    # A detection kernel and an isolation kernel per schedule, each compiled once.
+    assert kernel_call._jitted_cpu._cache_size() == 1 + len(parts)
+    assert 0 < int(np.sum(a.detected)) < n and np.any(a.suspects)
+
+    monkeypatch.setattr(engine.OnePass, "compile_isolation", lambda self, *a, **k: None)
+    b = engine.diagnose(model, r, pfa=0.01, candidates="pairs")
+    np.testing.assert_array_equal(np.asarray(a.suspects), np.asarray(b.suspects))
+    np.testing.assert_array_equal(np.asarray(a.nodes.reject), np.asarray(b.nodes.reject))

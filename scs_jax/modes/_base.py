@@ -128,6 +128,21 @@ class AbstractMode(eqx.Module):
         The default has none."""
         return None
 
+    def compile_isolation(
+        self,
+        model: CompiledModel,
+        readings: Array,
+        params: Params,
+        masks: np.ndarray,
+        test: AbstractConsistencyTest,
+        table: Array,
+        *,
+        chunk: int | None,
+    ) -> None:
+        """Compile, without running them, the kernels that `isolate` will call on some of
+        these trials (the driver calls it on a thread of its own while `detect` runs,
+        so that the two kernels compile side by side). The default compiles nothing."""
+
 
 def threshold_table(
     model: CompiledModel, test: AbstractConsistencyTest, dtype, max_dof=None, n_tests=None

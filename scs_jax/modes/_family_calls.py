@@ -119,11 +119,21 @@ def _family_detect(model, readings, params, test, table):
     return kernel_call.run(flat.detect, fix, readings, params, test, table)
 
 
-def _family_isolate(model, readings, params, sched, test, table):
-    fams = _kernel_args(model, readings.dtype)[0]
+def _isolate_fixed(model, dtype, params, sched) -> kernel_call.Fixed:
+    fams = _kernel_args(model, dtype)[0]
     iso = _iso_program(model, fams, sched)
-    fix = _fixed(model, readings.dtype, ("isolate", sched), iso, _trial_index(model, fams, params))
+    return _fixed(model, dtype, ("isolate", sched), iso, _trial_index(model, fams, params))
+
+
+def _family_isolate(model, readings, params, sched, test, table):
+    fix = _isolate_fixed(model, readings.dtype, params, sched)
     return kernel_call.run(flat.isolate, fix, readings, params, test, table)
+
+
+def _family_isolate_ahead(model, readings, params, sched, test, table) -> None:
+    """Compile `_family_isolate`'s kernel for blocks like this one, without running it."""
+    fix = _isolate_fixed(model, readings.dtype, params, sched)
+    kernel_call.compile_ahead(flat.isolate, fix, readings, params, test, table)
 
 
 def _family_detect_isolate(model, readings, params, sched, test, table):

@@ -31,6 +31,7 @@ from ._family_calls import (
     _family_detect,
     _family_detect_isolate,
     _family_isolate,
+    _family_isolate_ahead,
     block_size,
 )
 
@@ -256,6 +257,17 @@ class OnePass(AbstractMode):
             consistent[rows] = _blockwise(kernel, *_take(rows, readings, params), size, place)
         return consistent
 
+    def compile_isolation(self, model, readings, params, masks, test, table, *, chunk):
+        if self.method not in ("auto", "planned") or not readings.shape[0]:
+            return
+        # The detected trials' parts are among all trials' parts (same schedules).
+        for rows, sched in _parts(model, readings, masks):
+            if not rows.size:
+                continue
+            size = block_size(model, readings.dtype, sched) if chunk is None else int(chunk)
+            r, q = _block(*_take(rows[:size], readings, params), 0, size)
+            _family_isolate_ahead(model, r, q, sched, test, table)
+
     def detect_and_isolate(
         self, model, readings, params, masks, test, table, *, chunk, place, every
     ):
@@ -313,6 +325,17 @@ def _take(rows, readings, params):
     return jax.tree.map(lambda a: np.asarray(a)[rows], (readings, params))
 
 
+def _block(readings, params, start: int, size: int):
+    """Trials start … start + size - 1 of (readings, params), NumPy, the last ones
+    repeated past the end of the batch."""
+    n = readings.shape[0]
+    if start + size <= n:  # a view, no copy
+        part = slice(start, start + size)
+    else:
+        part = np.minimum(np.arange(start, start + size), n - 1)
+    return jax.tree.map(lambda a: np.asarray(a)[part], (readings, params))
+
+
 def _blockwise(kernel, readings, params, size: int, place, axis: int = 0):
     """kernel over fixed blocks of `size` trials (the last padded by repetition), so it
     compiles once whatever the batch size; its outputs (trials on `axis`) joined as
@@ -323,11 +346,7 @@ def _blockwise(kernel, readings, params, size: int, place, axis: int = 0):
     readings, params = jax.tree.map(np.asarray, (readings, params))
 
     def block(start):
-        if start + size <= n:  # a view, no copy
-            part = slice(start, start + size)
-        else:
-            part = np.minimum(np.arange(start, start + size), n - 1)
-        return kernel(*place(jax.tree.map(lambda a: a[part], (readings, params))))
+        return kernel(*place(_block(readings, params, start, size)))
 
     outs = kernel_call.in_threads(block, range(0, n, size))
 
