@@ -122,7 +122,8 @@ def detect(
     readings, test = _check_inputs(model, readings, pfa, test, mode)
     p = _validate_params(model, params, readings.shape[0])
     table = _table(model, test, mode, readings.dtype)
-    return mode.detect(model, readings, p, test, table, lambda t: t).tests
+    with kernel_call.gc_paused():
+        return mode.detect(model, readings, p, test, table, lambda t: t).tests
 
 
 def diagnose(
@@ -187,46 +188,12 @@ def diagnose(
     p = _validate_params(model, params, readings.shape[0])
     table = _table(model, test, mode, readings.dtype)
     place = (lambda t: t) if devices is None else (lambda t: shard_trials(t, devices))
-    shape = (id(model), mode.name, readings.shape, readings.dtype.name)
-    what = "the diagnosis kernel for this model (detection and isolation)"
-    with notices.compiling((*shape, masks.shape, chunk, "both"), what):
-        both = mode.detect_and_isolate(
-            model, readings, p, masks, test, table, chunk=chunk, place=place, every=not compact
+    # Building tables and tracing kernels allocate objects by the hundred thousand:
+    # no cyclic garbage collection meanwhile (`kernel_call.gc_paused`).
+    with kernel_call.gc_paused():
+        found, detected, suspects = _kernels(
+            mode, model, readings, p, masks, test, table, chunk, place, compact, devices
         )
-    if both is not None:
-        found, suspects = both
-        detected = np.any(np.asarray(found.tests.reject), axis=-1)
-    else:
-        # The isolation kernel compiles on a thread of its own while detection compiles
-        # and runs: XLA releases the GIL, and each compile leaves a core idle part of
-        # the time. Waited for whether or not a trial is detected (no thread outlives
-        # the call). Sharded kernels are placed per call: they compile when called.
-        ahead = None
-        if devices is None:
-            ahead = kernel_call.in_background(
-                mode.compile_isolation, model, readings, p, masks, test, table, chunk=chunk
-            )
-        with notices.compiling((*shape, "detect"), "the detection kernel for this model"):
-            found = mode.detect(model, readings, p, test, table, place)
-        # Bookkeeping on the host (NumPy): jnp here would compile per batch size.
-        detected = np.any(np.asarray(found.tests.reject), axis=-1)
-        which = np.flatnonzero(detected) if compact else np.arange(readings.shape[0])
-        with notices.compiling((*shape, masks.shape, chunk), "the isolation kernel for this model"):
-            if ahead is not None:
-                ahead.result()
-            suspects = isolate_rows(
-                mode,
-                model,
-                readings,
-                p,
-                masks,
-                test,
-                table,
-                which,
-                chunk=chunk,
-                place=place,
-                carry=found.carry,
-            )
     suspects &= detected[:, None]
     # device_put, not jnp.asarray: that compiles an identity kernel per batch size.
     return Diagnosis(
@@ -241,6 +208,50 @@ def diagnose(
         mode.row_names(model),
         mode.name,
     )
+
+
+def _kernels(mode, model, readings, p, masks, test, table, chunk, place, compact, devices):
+    """`diagnose`'s kernels: (Detection, detected [batch], consistent [batch, n_masks])."""
+    shape = (id(model), mode.name, readings.shape, readings.dtype.name)
+    what = "the diagnosis kernel for this model (detection and isolation)"
+    with notices.compiling((*shape, masks.shape, chunk, "both"), what):
+        both = mode.detect_and_isolate(
+            model, readings, p, masks, test, table, chunk=chunk, place=place, every=not compact
+        )
+    if both is not None:
+        found, consistent = both
+        return found, np.any(np.asarray(found.tests.reject), axis=-1), consistent
+    # The isolation kernel compiles on a thread of its own while detection compiles and
+    # runs: XLA releases the GIL, and each compile leaves a core idle part of the time.
+    # Waited for whether or not a trial is detected (no thread outlives the call).
+    # Sharded kernels are placed per call: they compile when called.
+    ahead = None
+    if devices is None:
+        ahead = kernel_call.in_background(
+            mode.compile_isolation, model, readings, p, masks, test, table, chunk=chunk
+        )
+    with notices.compiling((*shape, "detect"), "the detection kernel for this model"):
+        found = mode.detect(model, readings, p, test, table, place)
+    # Bookkeeping on the host (NumPy): jnp here would compile per batch size.
+    detected = np.any(np.asarray(found.tests.reject), axis=-1)
+    which = np.flatnonzero(detected) if compact else np.arange(readings.shape[0])
+    with notices.compiling((*shape, masks.shape, chunk), "the isolation kernel for this model"):
+        if ahead is not None:
+            ahead.result()
+        consistent = isolate_rows(
+            mode,
+            model,
+            readings,
+            p,
+            masks,
+            test,
+            table,
+            which,
+            chunk=chunk,
+            place=place,
+            carry=found.carry,
+        )
+    return found, detected, consistent
 
 
 def _check_devices(devices) -> list:

@@ -129,3 +129,37 @@ def test_pairs_isolation_kernel_compiles_ahead_once(monkeypatch):
     b = engine.diagnose(model, r, pfa=0.01, candidates="pairs")
     np.testing.assert_array_equal(np.asarray(a.suspects), np.asarray(b.suspects))
     np.testing.assert_array_equal(np.asarray(a.nodes.reject), np.asarray(b.nodes.reject))
+
+
+def test_gc_paused_nests_and_restores_the_collector():
+    import gc
+
+    assert gc.isenabled()
+    with kernel_call.gc_paused():
+        assert not gc.isenabled()
+        with kernel_call.gc_paused():  # nested (or another thread's): the last one ends it
+            assert not gc.isenabled()
+        assert not gc.isenabled()
+    assert gc.isenabled()
+    gc.disable()  # a caller that runs without the collector keeps it off
+    try:
+        with kernel_call.gc_paused():
+            pass
+        assert not gc.isenabled()
+    finally:
+        gc.enable()
+
+
+def test_gc_paused_during_a_diagnose_call_only(monkeypatch):
+    import gc
+
+    seen = []
+    real = kernel_call.run
+
+    def spy(*args):
+        seen.append(gc.isenabled())
+        return real(*args)
+
+    monkeypatch.setattr(kernel_call, "run", spy)
+    engine.diagnose(adder_gains(sigma=0.1), adder_gains_readings(10.0).repeat(3, 0), pfa=0.01)
+    assert seen and not any(seen) and gc.isenabled()
