@@ -174,7 +174,9 @@ def diagnose(
 
     Kernels compile once per model structure, candidate set, kernel and dtype, whatever
     the batch size (the one-pass planned kernels: one kernel without pairs, a detection
-    and an isolation kernel with them).
+    and an isolation kernel with them, compiled side by side on two threads). Python's
+    garbage collector is paused while the kernels are built, traced and run
+    (`kernel_call.gc_paused`).
     """
     mode = resolve_mode(mode, method)
     readings, test = _check_inputs(model, readings, pfa, test, mode)

@@ -117,12 +117,24 @@ def _step(kind: Kind, fields: Mapping[str, Array], trial: frozenset, tables, fla
     return out, new
 
 
+# Levels are written by one dynamic_update_slice each (not a scatter) in programs of at
+# most UPDATE_LEVELS levels and no scan (the spacecraft's 3); a 1,000-object tree's 16
+# levels ran 2x slower so (each copies all 3,666 rows).
+UPDATE_LEVELS = 3
+
+
 def _propagate(prog: Program, kinds, fields, trial, flat: Flat) -> Flat:
+    scatter = len(prog.segments) > UPDATE_LEVELS or prog.n_levels > len(prog.segments)
     for segment in prog.segments:
 
-        def level(flat, tables, segment=segment):
-            # A level's items read only earlier levels: one scatter for all its kinds
-            # (XLA:CPU expands each scatter into a loop, and each loop costs compile).
+        def level(flat, tables, segment=segment, scatter=scatter):
+            # A level's items read only earlier levels: one write for all its kinds, of
+            # rows that form one block (`program._level_rows`). XLA:CPU expands a
+            # scatter into a loop over its rows, each loop costing compile time; a
+            # dynamic_update_slice instead compiled the spacecraft's kernel 0.15 s
+            # faster, but XLA copies all the values for it (it fuses the gathers that
+            # read them): worth it only for a few levels, and never in a scan (a
+            # 999-object chain ran 34 -> 2,400 us per trial).
             rows, new = zip(
                 *(
                     _step(kinds[s.kind], fields[s.kind], trial.get(s.kind, frozenset()), t, flat)
@@ -130,9 +142,12 @@ def _propagate(prog: Program, kinds, fields, trial, flat: Flat) -> Flat:
                 ),
                 strict=True,
             )
-            return flat.at[:, jnp.concatenate(rows)].set(
-                jnp.concatenate(new, axis=1), mode="promise_in_bounds"
-            )
+            new = jnp.concatenate(new, axis=1)
+            if scatter:
+                return flat.at[:, jnp.concatenate(rows)].set(new, mode="promise_in_bounds")
+            start = lax.index_in_dim(rows[0], 0, keepdims=False)
+            zero = np.zeros((), start.dtype)
+            return lax.dynamic_update_slice(flat, new, (zero, start, zero))
 
         tables = tuple((s.member, s.sensors, s.relations, s.out) for s in segment)
         if segment[0].member.shape[0] == 1:

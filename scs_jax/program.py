@@ -2,8 +2,8 @@
 
 Build step (Python, cached). Every value a kernel computes is a row of one flat
 [rows, batch] array: the sensor readings, an always-unavailable row (`DUMMY`: a
-suspended sensor or component, or padding), a write-only row (`TRASH`: where padding
-items write), then one row per *item*, a relation evaluated in some *unit*. Unit 0 is
+suspended sensor or component, or padding), a row never used (`TRASH`: padding items
+get rows of their own), then one row per *item*, a relation evaluated in some *unit*. Unit 0 is
 the unsuspended run (every relation); each planned candidate is a unit that evaluates
 only the relations its suspension changes (`scs_jax.planned.plan`) and reads
 everything else from the units it falls back on (a single: the unsuspended run; a
@@ -12,7 +12,8 @@ composed pair's joint work: its two singles, then the unsuspended run).
 An item's level is one more than the levels of the items it reads. Items of one level
 and one kind (`scs_jax.families`) are one *step*: one vmapped call with gathers of its
 sources' candidate rows (sensor preference, then the lowest variance: `messages.select`
-as a chain over the padded candidates) and one scatter of its outputs. Runs of levels
+as a chain over the padded candidates); a level's outputs are one block of rows,
+numbered in the order the kernel writes them (`_level_rows`). Runs of levels
 with the same steps become one `lax.scan`, so a chain of a thousand gains is one
 loop, not a thousand unrolled calls. Node tests are grouped by their number of values
 (one vmapped call per width), and the verdicts are segment sums over tables.
@@ -223,9 +224,52 @@ def _segments(items, fams: Families, dummy_row: int, trash_row: int):
     return tuple(segments)
 
 
+def _level_rows(segments, n_fixed: int):
+    """(segments, new row of each old row, n_rows) with the items' rows renumbered in
+    the order the kernel writes them (segment, level, step, item), so that each level's
+    outputs are one contiguous block of rows (`Steps.out[l]` of its steps, concatenated):
+    the kernel writes a level with one `dynamic_update_slice`, where a scatter was a
+    loop over its rows on XLA:CPU. Padding items get rows of their own (never read)."""
+    new: dict[int, int] = {}
+    next_row = n_fixed
+
+    def fresh():
+        nonlocal next_row
+        next_row += 1
+        return next_row - 1
+
+    outs = []
+    for segment in segments:
+        levels = segment[0].out.shape[0]
+        out = [np.empty_like(step.out) for step in segment]
+        for lv in range(levels):
+            for step, o in zip(segment, out, strict=True):
+                for i, old in enumerate(step.out[lv]):
+                    o[lv, i] = new.setdefault(int(old), fresh()) if old >= n_fixed else fresh()
+        outs.append(out)
+    lookup = np.arange(max([n_fixed, *new]) + 1, dtype=np.int64)
+    for old, row in new.items():
+        lookup[old] = row
+
+    def remap(rows):
+        return lookup[rows].astype(np.int32) if rows.size else rows
+
+    segments = tuple(
+        tuple(
+            step._replace(sensors=remap(step.sensors), relations=remap(step.relations), out=o)
+            for step, o in zip(segment, out, strict=True)
+        )
+        for segment, out in zip(segments, outs, strict=True)
+    )
+    return segments, lookup, next_row
+
+
 def _program(model, fams, units, min_slots, fit=(0,)) -> Program:
     """fit: the units whose tests also give detection's outputs (`Tests.fit`)."""
-    n_rows, items, tests, unit_tests, (dummy_row, trash_row) = _build(model, fams, units, min_slots)
+    _, items, tests, unit_tests, (dummy_row, trash_row) = _build(model, fams, units, min_slots)
+    segments = _segments(items, fams, dummy_row, trash_row)
+    segments, lookup, n_rows = _level_rows(segments, trash_row + 1)
+    tests = [(u, v, [int(lookup[r]) for r in rows]) for u, v, rows in tests]
     by_width: dict[tuple[bool, int], list[int]] = {}
     for i, (u, _, r) in enumerate(tests):
         by_width.setdefault((u not in fit, len(r)), []).append(i)
@@ -249,7 +293,7 @@ def _program(model, fams, units, min_slots, fit=(0,)) -> Program:
     return Program(
         n_rows,
         model.n_sensors,
-        _segments(items, fams, dummy_row, trash_row),
+        segments,
         groups,
         len(tests),
         np.array([tests[i][1] for i in order], np.int32),

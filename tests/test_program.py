@@ -1,0 +1,67 @@
+"""`scs_jax.program`: each level's outputs are one contiguous block of rows, written in
+the kernel's order (`flat._propagate` writes a level with one dynamic_update_slice),
+and every row an item or a test reads was written by an earlier level."""
+
+import numpy as np
+import pytest
+
+from scs_jax.apps.spacecraft.model import spacecraft_model
+from scs_jax.examples import adder_gains
+from scs_jax.examples.three_tank import three_tank_model
+from scs_jax.families import families
+from scs_jax.model import Gain, Model, Sensor
+from scs_jax.planned import best_schedule
+from scs_jax.program import detection_program, isolation_program
+from scs_jax.suspensions import candidate_masks
+
+
+def _sensed_ends_chain(n):
+    # Only the ends sensed: n levels of one gain each, which run as one scan.
+    comps = [Gain(f"g{i}", f"x{i - 1}", f"x{i}", 1.0 + 0.01 * i) for i in range(1, n + 1)]
+    return Model(comps, [Sensor("a", "x0", 0.1), Sensor("b", f"x{n}", 0.1)]).build()
+
+
+def _programs(model):
+    fams = families(model, np.float32)
+    yield detection_program(model, fams)
+    for cands in ("singles", "pairs"):
+        _, masks = candidate_masks(model, cands)
+        for sched in {id(s): s for s in best_schedule(model, masks)}.values():
+            for detect in (False, True):
+                yield isolation_program(model, fams, sched, detect).program
+
+
+@pytest.mark.parametrize(
+    "build",
+    [
+        adder_gains,
+        lambda: three_tank_model(cut=True),
+        lambda: _sensed_ends_chain(12),
+        spacecraft_model,
+    ],
+    ids=["adder", "three_tank", "chain", "spacecraft"],
+)
+def test_levels_write_contiguous_blocks_and_read_only_earlier_ones(build):
+    model = build()
+    scanned = False
+    for prog in _programs(model):
+        fixed = prog.n_sensors + 2  # sensors, DUMMY, TRASH
+        written = np.zeros(prog.n_rows, bool)
+        written[:fixed] = True
+        expect = fixed
+        for segment in prog.segments:
+            levels = segment[0].member.shape[0]
+            scanned |= levels > 1
+            for lv in range(levels):
+                for step in segment:
+                    for table in (step.sensors, step.relations):
+                        assert written[table[lv]].all(), "reads a row not yet written"
+                block = np.concatenate([step.out[lv] for step in segment])
+                np.testing.assert_array_equal(block, np.arange(expect, expect + block.size))
+                written[block] = True
+                expect += block.size
+        assert expect == prog.n_rows
+        for t in prog.tests:
+            assert written[t.rows].all()
+    if build is not spacecraft_model and model.n_sensors == 2:
+        assert scanned  # the sensed-ends chain exercises a scanned segment
