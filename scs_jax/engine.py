@@ -225,7 +225,8 @@ def _kernels(mode, model, readings, p, masks, test, table, chunk, place, compact
         return found, np.any(np.asarray(found.tests.reject), axis=-1), consistent
     # The isolation kernel compiles on a thread of its own while detection compiles and
     # runs: XLA releases the GIL, and each compile leaves a core idle part of the time.
-    # Waited for whether or not a trial is detected (no thread outlives the call).
+    # Waited for whether or not a trial is detected, so that no compile outlives a call
+    # that returns. (Warm, it finds every kernel in the jit's cache: ~1 ms.)
     # Sharded kernels are placed per call: they compile when called.
     ahead = None
     if devices is None:
