@@ -100,7 +100,8 @@ def test_in_background_returns_raises_and_keeps_context():
         bad.result(timeout=30)
 
 
-def test_pairs_isolation_kernel_compiles_ahead_once(monkeypatch):
+@pytest.mark.parametrize("per_trial", [False, True])
+def test_pairs_isolation_kernel_compiles_ahead_once(monkeypatch, per_trial):
     # With pairs, diagnose detects, then isolates the detected trials: the isolation
     # kernel compiles on its own thread meanwhile, and is not compiled again when called.
     model = adder_gains(sigma=0.1)
@@ -118,15 +119,17 @@ def test_pairs_isolation_kernel_compiles_ahead_once(monkeypatch):
         return real(*args)
 
     monkeypatch.setattr(kernel_call, "compile_ahead", spy)
+    # Per-trial params travel in the kernel's arguments: the same signature ahead.
+    params = {"gain_1": {"k": np.full(n, 2.0)}} if per_trial else None
     kernel_call._jitted_cpu.clear_cache()
-    a = engine.diagnose(model, r, pfa=0.01, candidates="pairs")
+    a = engine.diagnose(model, r, pfa=0.01, candidates="pairs", params=params)
     assert threads == ["scs_jax-compile"] * len(parts)
     # A detection kernel and an isolation kernel per schedule, each compiled once.
     assert kernel_call._jitted_cpu._cache_size() == 1 + len(parts)
     assert 0 < int(np.sum(a.detected)) < n and np.any(a.suspects)
 
     monkeypatch.setattr(engine.OnePass, "compile_isolation", lambda self, *a, **k: None)
-    b = engine.diagnose(model, r, pfa=0.01, candidates="pairs")
+    b = engine.diagnose(model, r, pfa=0.01, candidates="pairs", params=params)
     np.testing.assert_array_equal(np.asarray(a.suspects), np.asarray(b.suspects))
     np.testing.assert_array_equal(np.asarray(a.nodes.reject), np.asarray(b.nodes.reject))
 
