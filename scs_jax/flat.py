@@ -127,7 +127,7 @@ def _propagate(prog: Program, kinds, fields, trial, flat: Flat) -> Flat:
     scatter = len(prog.segments) > UPDATE_LEVELS or prog.n_levels > len(prog.segments)
     for segment in prog.segments:
 
-        def level(flat, tables, segment=segment, scatter=scatter):
+        def level(flat, tables, segment=segment):
             # A level's items read only earlier levels: one write for all its kinds, of
             # rows that form one block (`program._level_rows`). XLA:CPU expands a
             # scatter into a loop over its rows, each loop costing compile time; a

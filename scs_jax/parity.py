@@ -150,7 +150,8 @@ def node_wls_columns(
     add, mul, div, and_ = lax.add, lax.mul, lax.div, lax.bitwise_and
     dtype = values[0].dtype
     # Constants of the operands' dtypes: lax does not promote (x64 makes 1 an int64).
-    f0, f1, i1, i2 = np.zeros((), dtype), np.ones((), dtype), np.int32(1), np.int32(2)
+    f0, f1 = np.zeros((), dtype), np.ones((), dtype)
+    i0, i1, i2 = np.int32(0), np.int32(1), np.int32(2)
 
     def count(flags):
         return fold(add, [lax.convert_element_type(f, jnp.int32) for f in flags])
@@ -170,7 +171,7 @@ def node_wls_columns(
     )
     x_exact = fold(add, [where(e, zi, 0.0) for e, zi in zip(exact, z, strict=True)])
     x_exact = div(x_exact, lax.convert_element_type(lax.max(n_exact, i1), dtype))
-    has_exact = lax.gt(n_exact, np.int32(0))
+    has_exact = lax.gt(n_exact, i0)
     x_hat = where(has_exact, x_exact, x_wls)
     d = fold(
         add,
@@ -185,9 +186,9 @@ def node_wls_columns(
     tol = mul(np.asarray(64 * jnp.finfo(dtype).eps, dtype), lax.max(scale, f1))
     # a NaN spread conflicts
     conflict = and_(lax.ge(n_exact, i2), lax.bitwise_not(lax.le(lax.sub(hi, lo), tol)))
-    d = where(lax.bitwise_or(conflict, lax.ne(d, d)), jnp.inf, d)
+    d = where(lax.bitwise_or(conflict, lax.ne(d, d)), jnp.inf, d)  # d != d: NaN
     var_hat = where(has_exact, 0.0, where(positive, div(f1, where(positive, w_sum, 1.0)), jnp.inf))
-    dof = lax.max(lax.sub(count(valid), i1), np.int32(0))
+    dof = lax.max(lax.sub(count(valid), i1), i0)
     return NodeFit(x_hat, var_hat, d, dof)
 
 

@@ -3,9 +3,9 @@
 Build step (Python, cached). Every value a kernel computes is a row of one flat
 [rows, batch] array: the sensor readings, an always-unavailable row (`DUMMY`: a
 suspended sensor or component, or padding), a row never used (`TRASH`: padding items
-get rows of their own), then one row per *item*, a relation evaluated in some *unit*. Unit 0 is
-the unsuspended run (every relation); each planned candidate is a unit that evaluates
-only the relations its suspension changes (`scs_jax.planned.plan`) and reads
+get rows of their own), then one row per *item*, a relation evaluated in some *unit*.
+Unit 0 is the unsuspended run (every relation); each planned candidate is a unit that
+evaluates only the relations its suspension changes (`scs_jax.planned.plan`) and reads
 everything else from the units it falls back on (a single: the unsuspended run; a
 composed pair's joint work: its two singles, then the unsuspended run).
 
@@ -227,32 +227,28 @@ def _segments(items, fams: Families, dummy_row: int, trash_row: int):
 def _level_rows(segments, n_fixed: int):
     """(segments, new row of each old row, n_rows) with the items' rows renumbered in
     the order the kernel writes them (segment, level, step, item), so that each level's
-    outputs are one contiguous block of rows (`Steps.out[l]` of its steps, concatenated):
-    the kernel writes a level with one `dynamic_update_slice`, where a scatter was a
-    loop over its rows on XLA:CPU. Padding items get rows of their own (never read)."""
+    outputs are one contiguous block of rows (`Steps.out[l]` of its steps, concatenated),
+    which `flat._propagate` can write with one `dynamic_update_slice`. Padding items get
+    rows of their own (never read)."""
     new: dict[int, int] = {}
-    next_row = n_fixed
-
-    def fresh():
-        nonlocal next_row
-        next_row += 1
-        return next_row - 1
-
+    row = n_fixed
     outs = []
     for segment in segments:
-        levels = segment[0].out.shape[0]
         out = [np.empty_like(step.out) for step in segment]
-        for lv in range(levels):
+        for lv in range(segment[0].out.shape[0]):
             for step, o in zip(segment, out, strict=True):
                 for i, old in enumerate(step.out[lv]):
-                    o[lv, i] = new.setdefault(int(old), fresh()) if old >= n_fixed else fresh()
+                    if old >= n_fixed:  # not padding (TRASH)
+                        new[int(old)] = row
+                    o[lv, i] = row
+                    row += 1
         outs.append(out)
     lookup = np.arange(max([n_fixed, *new]) + 1, dtype=np.int64)
-    for old, row in new.items():
-        lookup[old] = row
+    for old, r in new.items():
+        lookup[old] = r
 
     def remap(rows):
-        return lookup[rows].astype(np.int32) if rows.size else rows
+        return lookup[rows].astype(np.int32)
 
     segments = tuple(
         tuple(
@@ -261,7 +257,7 @@ def _level_rows(segments, n_fixed: int):
         )
         for segment, out in zip(segments, outs, strict=True)
     )
-    return segments, lookup, next_row
+    return segments, lookup, row
 
 
 def _program(model, fams, units, min_slots, fit=(0,)) -> Program:

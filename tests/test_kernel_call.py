@@ -14,6 +14,22 @@ from scs_jax.modes import one_pass
 _tag = contextvars.ContextVar("tag", default="unset")
 
 
+def _adder_trials(n, *, seed, biased, missing):
+    """[n, 5] noisy adder-example readings: sensor biased[0] off by +1 in a share
+    biased[1] of the trials, sensor missing[0] NaN in a share missing[1]."""
+    rng = np.random.default_rng(seed)
+    r = adder_gains_readings(10.0).repeat(n, 0) + rng.normal(0, 0.1, (n, 5))
+    r[rng.random(n) < biased[1], biased[0]] += 1.0
+    r[rng.random(n) < missing[1], missing[0]] = np.nan
+    return r
+
+
+def _assert_same(a, b):
+    np.testing.assert_array_equal(np.asarray(a.suspects), np.asarray(b.suspects))
+    np.testing.assert_array_equal(np.asarray(a.nodes.reject), np.asarray(b.nodes.reject))
+    np.testing.assert_array_equal(np.asarray(a.nodes.estimate), np.asarray(b.nodes.estimate))
+
+
 def test_in_threads_keeps_order_and_context(monkeypatch):
     monkeypatch.setattr(kernel_call, "THREADS", 3)
     seen = []
@@ -60,11 +76,8 @@ def test_threads_default_and_override(monkeypatch):
 def test_diagnose_in_threads_equals_one_thread(monkeypatch, candidates):
     # 9,000 trials: three blocks of 4,096 on this model; NaNs give two schedules.
     model = adder_gains(sigma=0.1)
-    rng = np.random.default_rng(5)
     n = 9000
-    r = adder_gains_readings(10.0).repeat(n, 0) + rng.normal(0, 0.1, (n, 5))
-    r[rng.random(n) < 0.2, 4] += 1.0
-    r[rng.random(n) < 0.05, 2] = np.nan
+    r = _adder_trials(n, seed=5, biased=(4, 0.2), missing=(2, 0.05))
     real, sizes = kernel_call.in_threads, []
 
     def spy(fn, items):
@@ -80,9 +93,7 @@ def test_diagnose_in_threads_equals_one_thread(monkeypatch, candidates):
     a, b = runs
     assert max(sizes) >= 3  # several blocks: the workers ran some
     assert 0 < int(np.sum(a.detected)) < n and np.any(a.suspects)
-    np.testing.assert_array_equal(np.asarray(a.suspects), np.asarray(b.suspects))
-    np.testing.assert_array_equal(np.asarray(a.nodes.reject), np.asarray(b.nodes.reject))
-    np.testing.assert_array_equal(np.asarray(a.nodes.estimate), np.asarray(b.nodes.estimate))
+    _assert_same(a, b)
 
 
 def test_in_background_returns_raises_and_keeps_context():
@@ -105,11 +116,8 @@ def test_pairs_isolation_kernel_compiles_ahead_once(monkeypatch, per_trial):
     # With pairs, diagnose detects, then isolates the detected trials: the isolation
     # kernel compiles on its own thread meanwhile, and is not compiled again when called.
     model = adder_gains(sigma=0.1)
-    rng = np.random.default_rng(9)
     n = 600
-    r = adder_gains_readings(10.0).repeat(n, 0) + rng.normal(0, 0.1, (n, 5))
-    r[rng.random(n) < 0.3, 1] += 1.0
-    r[rng.random(n) < 0.1, 3] = np.nan
+    r = _adder_trials(n, seed=9, biased=(1, 0.3), missing=(3, 0.1))
     _, masks = engine.candidate_masks(model, "pairs")
     parts = [rows for rows, _ in one_pass._parts(model, r, masks) if rows.size]
     real, threads = kernel_call.compile_ahead, []
@@ -130,8 +138,7 @@ def test_pairs_isolation_kernel_compiles_ahead_once(monkeypatch, per_trial):
 
     monkeypatch.setattr(engine.OnePass, "compile_isolation", lambda self, *a, **k: None)
     b = engine.diagnose(model, r, pfa=0.01, candidates="pairs", params=params)
-    np.testing.assert_array_equal(np.asarray(a.suspects), np.asarray(b.suspects))
-    np.testing.assert_array_equal(np.asarray(a.nodes.reject), np.asarray(b.nodes.reject))
+    _assert_same(a, b)
 
 
 def test_gc_paused_nests_and_restores_the_collector():
