@@ -321,46 +321,70 @@ def _any(rej: Array, tests: Array) -> Array:
     return fold(operator.or_, [_take(rej, _col(tests, k)) for k in range(tests.shape[1])])
 
 
-def _pack(rej: Array, tests: Array, nodes: Array, n_words: int) -> Array:
-    """uint32 words [n, W, B]: bit (node % 32) of word node // 32 set where test rejects,
-    for tests / nodes [n, K] (padding: node n_nodes, never in any word)."""
-    words = []
-    for w in range(n_words):
-        acc = jnp.zeros((tests.shape[0], rej.shape[1]), jnp.uint32)
-        for k in range(tests.shape[1]):
-            v = _col(nodes, k)
-            bit = where(v // 32 == w, jnp.uint32(1) << (v % 32).astype(jnp.uint32), 0)
-            acc = acc | where(_take(rej, _col(tests, k)), bit[:, None], jnp.uint32(0))
-        words.append(acc)
-    return jnp.stack(words, axis=1)
-
-
 def _pairs(iso: Isolation, rej, nominal, n_nodes) -> Array:
     """[n_composed, B]: a pair is its singles' verdicts on the nodes only one of them
-    changes, the nominal verdicts on the others, and its joint tests."""
-    n_words = -(-n_nodes // 32)
+    changes, the nominal verdicts on the others, and its joint tests. Nodes are bits of
+    uint32 words [W, B]. In lax ops, with the node bits of each base's tests a table
+    (jnp operators and bit arithmetic on the tables cost ~0.1 s of tracing, lowering and
+    compiling the pairs' kernel, measured)."""
+    n_words = iso.node_bits.shape[1]
     batch = nominal.shape[1]
-    padded = jnp.concatenate([nominal, jnp.zeros((32 * n_words - n_nodes, batch), bool)])
-    shifts = jnp.arange(32, dtype=jnp.uint32)[None, :, None]
-    # Bits are distinct, so the sum is the OR.
-    nom = jnp.sum(
-        padded.reshape(n_words, 32, batch).astype(jnp.uint32) << shifts, axis=1, dtype=jnp.uint32
+    u32 = np.dtype(np.uint32)
+
+    def words(flags, bits):  # flags k x [n, B] bool, bits [n, k, W] -> [n, W, B]
+        # Bits are distinct within a row, so the sum is the OR. One [n, 1, B] word at a
+        # time, joined: XLA fuses an elementwise producer into the gathers of pairs that
+        # read it, recomputing it per pair (20 vs 7 us per trial, measured).
+        flags = [lax.convert_element_type(f, u32) for f in flags]
+        out = []
+        for w in range(n_words):
+            bits_w = _col(bits, w)  # [n, k]
+            terms = [
+                lax.mul(f, lax.broadcast_in_dim(_col(bits_w, k), f.shape, (0,)))
+                for k, f in enumerate(flags)
+            ]
+            out.append(lax.expand_dims(fold(lax.add, terms), (1,)))
+        return lax.concatenate(out, 1)
+
+    # The nominal verdicts as words [W, B]: each node's flag times its bit, summed.
+    pad = lax.full((32 * n_words - n_nodes, batch), False)
+    flags = lax.reshape(lax.concatenate([nominal, pad], 0), (n_words, 32, batch))
+    flags = lax.convert_element_type(flags, u32)
+    shifts = lax.broadcast_in_dim(
+        np.left_shift(np.uint32(1), np.arange(32, dtype=u32)), flags.shape, (1,)
     )
-    own = _pack(rej, iso.base_tests, iso.base_nodes, n_words)  # [n_bases, W, B]
+    nom = lax.reduce(lax.mul(flags, shifts), np.uint32(0), lax.add, (1,))
+    own = words(
+        [_take(rej, _col(iso.base_tests, k)) for k in range(iso.base_tests.shape[1])], iso.test_bits
+    )
     bits = iso.node_bits  # [n_bases, W]
-    words = own | (nom[None] & ~bits[:, :, None])
+    nom_b = lax.broadcast_in_dim(nom, own.shape, (1, 2))
+    not_bits = lax.broadcast_in_dim(lax.bitwise_not(bits), own.shape, (0, 1))
+    all_words = lax.bitwise_or(own, lax.bitwise_and(nom_b, not_bits))
     a, b = iso.pair_a, iso.pair_b
-    bits_a, bits_b, words_a, words_b = (
-        _take(bits, a),
-        _take(bits, b),
-        _take(words, a),
-        _take(words, b),
+    bits_a, bits_b = _take(bits, a), _take(bits, b)
+    words_a, words_b = _take(all_words, a), _take(all_words, b)
+    shape = words_a.shape
+
+    def mask(m):  # [n_composed, W] -> [n_composed, W, B]
+        return lax.broadcast_in_dim(m, shape, (0, 1))
+
+    only_a = lax.bitwise_and(bits_a, lax.bitwise_not(bits_b))
+    only_b = lax.bitwise_and(bits_b, lax.bitwise_not(bits_a))
+    neither = lax.bitwise_not(lax.bitwise_or(bits_a, bits_b))
+    either = fold(
+        lax.bitwise_or,
+        [
+            lax.bitwise_and(words_a, mask(only_a)),
+            lax.bitwise_and(words_b, mask(only_b)),
+            lax.bitwise_and(lax.broadcast_in_dim(nom, shape, (1, 2)), mask(neither)),
+        ],
     )
-    ma, mb = bits_a & ~bits_b, bits_b & ~bits_a
-    mn = ~(bits_a | bits_b)
-    either = (words_a & ma[..., None]) | (words_b & mb[..., None]) | (nom[None] & mn[..., None])
-    pair_bad = jnp.any(either != 0, axis=1)
+    # A reduction over the words, not a fold of their slices (1.2x slower kernel).
+    pair_bad = lax.reduce_or(lax.ne(either, lax.full(shape, 0, u32)), (1,))
     if iso.joint.shape[0]:
-        joint = _take(pair_bad, iso.joint) | _any(rej, iso.joint_tests)
-        pair_bad = pair_bad.at[iso.joint].set(joint)
+        # A scatter, not a gather by pair: XLA fused the joint tests into such a gather
+        # and ran the pairs' kernel 2x slower (measured).
+        joint = lax.bitwise_or(_take(pair_bad, iso.joint), _any(rej, iso.joint_tests))
+        pair_bad = pair_bad.at[iso.joint].set(joint, mode="promise_in_bounds")
     return pair_bad

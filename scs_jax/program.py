@@ -317,6 +317,7 @@ class Isolation(NamedTuple):
     nominal: np.ndarray  # [n_nodes] each node's unsuspended test (n_tests: none)
     base_tests: np.ndarray  # [n_bases, K] each base's tests
     base_nodes: np.ndarray  # [n_bases, K] their nodes (n_nodes: padding)
+    test_bits: np.ndarray  # [n_bases, K, n_words] uint32: each base test's node bit
     joint_tests: np.ndarray  # [n_joint, K'] each joint pair's tests
     joint: np.ndarray  # [n_joint] composed indices
     pair_a: np.ndarray  # [n_composed] base indices
@@ -360,11 +361,17 @@ def isolation_program(
     for i, b in enumerate(sched.bases):
         for v in b.nodes:
             bits[i, v // 32] |= np.uint32(1 << (v % 32))
+    base_nodes = _padded([[prog.test_node[t] for t in ts] for ts in base], model.n_nodes)
+    test_bits = np.zeros((*base_nodes.shape, n_words), np.uint32)
+    i, k = np.nonzero(base_nodes < model.n_nodes)
+    v = base_nodes[i, k]
+    test_bits[i, k, v // 32] = np.left_shift(np.uint32(1), (v % 32).astype(np.uint32))
     return Isolation(
         prog,
         nominal,
         _padded(base, n_tests),
-        _padded([[prog.test_node[t] for t in ts] for ts in base], model.n_nodes),
+        base_nodes,
+        test_bits,
         _padded([prog.unit_tests[1 + nb + k] for k in range(len(joint))], n_tests),
         np.array(joint, np.int32),
         np.array([c.a for c in sched.composed], np.int32),

@@ -65,3 +65,26 @@ def test_levels_write_contiguous_blocks_and_read_only_earlier_ones(build):
             assert written[t.rows].all()
     if build is not spacecraft_model and model.n_sensors == 2:
         assert scanned  # the sensed-ends chain exercises a scanned segment
+
+
+def test_pairs_test_bits_are_the_bases_node_bits():
+    # `flat._pairs` packs each base's rejects with test_bits: bit v % 32 of word v // 32
+    # for a test of node v, nothing for padding; only nodes the base changes (node_bits:
+    # those it recomputes, some of which have no test).
+    model = spacecraft_model()
+    assert model.n_nodes > 32  # two words
+    fams = families(model, np.float32)
+    _, masks = candidate_masks(model, "pairs")
+    for sched in {id(s): s for s in best_schedule(model, masks)}.values():
+        iso = isolation_program(model, fams, sched)
+        n_bases, width, n_words = iso.test_bits.shape
+        assert iso.test_bits.dtype == np.uint32 and n_words == -(-model.n_nodes // 32)
+        for i in range(n_bases):
+            for k in range(width):
+                v = int(iso.base_nodes[i, k])
+                expect = np.zeros(n_words, np.uint32)
+                if v < model.n_nodes:
+                    expect[v // 32] = 1 << (v % 32)
+                np.testing.assert_array_equal(iso.test_bits[i, k], expect)
+            tested = np.bitwise_or.reduce(iso.test_bits[i], axis=0)
+            np.testing.assert_array_equal(tested & ~iso.node_bits[i], 0)
