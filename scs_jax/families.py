@@ -74,6 +74,14 @@ class Kind:
         q = rel.q(*x) if callable(rel.q) else rel.q
         return y, jnp.sum(jac**2 * v) + q
 
+    def value(self, fields: Mapping[str, Array], x: Array) -> tuple[Array, Array]:
+        """(value, process noise q) for one relation and trial; x: [n_src] (the global
+        mode's rows)."""
+        rel = with_fields(self.component, fields).relations()[self.local]
+        y = rel.fn(*x)
+        q = rel.q(*x) if callable(rel.q) else rel.q
+        return y, jnp.asarray(q, jnp.result_type(y))
+
 
 class Families(NamedTuple):
     """Every relation's kind, and per kind its members' stacked array fields.

@@ -13,7 +13,6 @@ from jax import Array
 from jax.extend import core as jcore
 
 from ..model import CompiledModel
-from .one_pass import with_params
 
 
 class System(NamedTuple):
@@ -105,55 +104,156 @@ def system(model: CompiledModel) -> System:
     return _system(model)
 
 
-# --- rows, for one trial ---------------------------------------------------------
+# --- rows, for one trial, by relation families ------------------------------------
 
 
-def _initial(model, sys: System, z: Array) -> Array:
-    """Initial guess [N]: a sensed node's mean finite reading, then relations in
-    breadth-first order; 0 where nothing reaches. Built as scalars and stacked once
-    (a chain of scatters compiles slowly)."""
-    rels = [c.relations() for c in model.components]
+class Group(NamedTuple):
+    """Relations of one kind evaluated as one vmapped call (static tables)."""
+
+    kind: int
+    members: tuple[int, ...]  # [n] member slots of the kind
+    sources: tuple[tuple[int, ...], ...]  # [n][n_src] source nodes
+    targets: tuple[int, ...]  # [n] target nodes
+
+
+class Assembly(NamedTuple):
+    """The global system's rows as family calls (`scs_jax.families`): the traced program
+    grows with the kinds (and the initial guess's depth), not with the relations. Built
+    once per model, dtype and per-trial fields; kinds and tables are static, fields
+    arrays, so models of one structure share the compiled kernels."""
+
+    kinds: tuple  # Kind per family
+    fields: tuple  # per kind {field: [n_members, ...]} at the dtype
+    constraints: tuple[Group, ...]  # the constraint rows, by kind
+    order: tuple[int, ...]  # constraint row i's position among the groups' outputs
+    levels: tuple[tuple[Group, ...], ...]  # the initial guess's relations, level by level
+    index: tuple  # per-trial fields: ((kind, field, member slots, component), ...)
+    n_nodes: int
+
+
+def _groups(fams, pos, rels) -> tuple[Group, ...]:
+    """rels: (component, local, target, sources) -> Groups by kind (first seen first)."""
+    by_kind: dict[int, list] = {}
+    for ci, li, t, srcs in rels:
+        p = pos[(ci, li)]
+        by_kind.setdefault(fams.kind_of[p], []).append((fams.member_of[p], tuple(srcs), t))
+    return tuple(
+        Group(
+            k,
+            tuple(m for m, _, _ in items),
+            tuple(s for _, s, _ in items),
+            tuple(t for *_, t in items),
+        )
+        for k, items in by_kind.items()
+    )
+
+
+_ASSEMBLY: dict = {}  # (id(model), dtype, fields) -> (model, Assembly); the model kept alive
+
+
+def assembly(model: CompiledModel, dtype, fields: tuple = ()) -> Assembly:
+    """The model's rows by families at `dtype`; `fields`: the per-trial params' fields,
+    ((component, (field, ...)), ...)."""
+    from ..families import families
+    from ._family_calls import _trial_index
+
+    dtype = jnp.dtype(dtype)
+    key = (id(model), dtype, fields)
+    hit = _ASSEMBLY.get(key)
+    if hit is not None and hit[0] is model:
+        return hit[1]
+    sys = _system(model)
+    fams = families(model, dtype)
+    pos = {(r.component, r.local): p for p, r in enumerate(model.relations)}
+    constraints = _groups(fams, pos, sys.constraints)
+    # Constraint i (sys order) is the next unused slot of its kind's group.
+    start, group_of = 0, {}
+    for g in constraints:
+        group_of[g.kind] = iter(range(start, start + len(g.targets)))
+        start += len(g.targets)
+    order = tuple(next(group_of[fams.kind_of[pos[(ci, li)]]]) for ci, li, _, _ in sys.constraints)
+    # The initial guess: a filled node's level is one more than its sources' (sensed: 0).
+    level = {v: 0 for v, _ in sys.sensed}
+    by_level: dict[int, list] = {}
+    for v, ci, li, srcs in sys.filled:
+        level[v] = 1 + max((level[u] for u in srcs), default=0)
+        by_level.setdefault(level[v], []).append((ci, li, v, srcs))
+    levels = tuple(_groups(fams, pos, by_level[lv]) for lv in sorted(by_level))
+    index = _trial_index(model, fams, dict(fields))
+    out = Assembly(fams.kinds, fams.fields, constraints, order, levels, index, model.n_nodes)
+    if len(_ASSEMBLY) >= 32:
+        _ASSEMBLY.pop(next(iter(_ASSEMBLY)))
+    _ASSEMBLY[key] = (model, out)
+    return out
+
+
+class Trial(NamedTuple):
+    """One trial's system: the assembly, its fields with the trial's params applied, and
+    the sensors' sigma [S]."""
+
+    asm: Assembly
+    fields: tuple
+    sigma: Array
+
+
+def trial(asm: Assembly, sigma: Array, params) -> Trial:
+    """`Trial` for one trial's params {component: {field: value}} (inside the vmap over
+    trials; the fields `asm` was built for)."""
+    fields = [dict(f) for f in asm.fields]
+    for k, name, slots, comp in asm.index:
+        base = jnp.asarray(fields[k][name])
+        value = jnp.asarray(params[comp][name], base.dtype)
+        fields[k][name] = base.at[np.asarray(slots)].set(value[None])
+    return Trial(asm, tuple(fields), sigma)
+
+
+def _call(t: Trial, g: Group, x: Array) -> tuple[Array, Array]:
+    """A group's values and process noise [n] at node values x [N]."""
+    kind = t.asm.kinds[g.kind]
+    members = np.asarray(g.members)
+    f = {name: jnp.asarray(t.fields[g.kind][name])[members] for name in kind.fields}
+    srcs = np.asarray(g.sources, np.int32).reshape(len(g.members), kind.n_src)
+    return jax.vmap(kind.value)(f, x[srcs])
+
+
+def _initial(t: Trial, sys: System, z: Array) -> Array:
+    """Initial guess [N]: a sensed node's mean finite reading, then relations level by
+    level (breadth first); 0 where nothing reaches."""
     ok = jnp.isfinite(z)
     zf = jnp.where(ok, z, 0.0)
-    val = {}
-    for v, sensors in sys.sensed:
-        idx = np.asarray(sensors)
-        n = jnp.sum(ok[idx]).astype(z.dtype)
-        val[v] = jnp.where(n > 0, jnp.sum(zf[idx]) / jnp.maximum(n, 1.0), 0.0)
-    for v, ci, li, srcs in sys.filled:
-        f = rels[ci][li].fn(*(val[u] for u in srcs))
-        val[v] = jnp.where(jnp.isfinite(f), f, 0.0)
-    zero = jnp.zeros((), z.dtype)
-    return jnp.stack([jnp.asarray(val.get(v, zero), z.dtype) for v in range(model.n_nodes)])
+    node = np.asarray(sys.sensor_rows, np.int32)
+    total = jax.ops.segment_sum(zf, node, t.asm.n_nodes)
+    count = jax.ops.segment_sum(ok.astype(z.dtype), node, t.asm.n_nodes)
+    x = jnp.where(count > 0, total / jnp.maximum(count, 1.0), 0.0)
+    for level in t.asm.levels:
+        for g in level:
+            f, _ = _call(t, g, x)
+            x = x.at[np.asarray(g.targets)].set(jnp.where(jnp.isfinite(f), f, 0.0).astype(z.dtype))
+    return x
 
 
-def _rows(model, sys: System, x: Array, z: Array):
+def _rows(t: Trial, sys: System, x: Array, z: Array):
     """Residuals r [M], variances s [M], magnitudes [M] (for rounding tolerances)."""
-    rels = [c.relations() for c in model.components]
     r, s, mag = [], [], []
-    for ci, li, t, srcs in sys.constraints:
-        rel = rels[ci][li]
-        xs = [x[u] for u in srcs]
-        f = rel.fn(*xs)
-        q = rel.q(*xs) if callable(rel.q) else rel.q
-        r.append(x[t] - f)
-        s.append(jnp.asarray(q, x.dtype))
-        mag.append(jnp.abs(x[t]) + jnp.abs(f))
+    for g in t.asm.constraints:
+        f, q = _call(t, g, x)
+        xt = x[np.asarray(g.targets)]
+        r.append(xt - f)
+        s.append(jnp.broadcast_to(q, f.shape).astype(x.dtype))
+        mag.append(jnp.abs(xt) + jnp.abs(f))
+    parts = []
+    if r:
+        order = np.asarray(t.asm.order)
+        parts.append(tuple(jnp.concatenate(a)[order] for a in (r, s, mag)))
     if sys.sensor_rows:
-        xn = x[jnp.asarray(sys.sensor_rows)]
-        sig2 = model.sensor_sigma.astype(x.dtype) ** 2
-        return (
-            jnp.concatenate([jnp.stack(r), xn - z]) if r else xn - z,
-            jnp.concatenate([jnp.stack(s), sig2]) if s else sig2,
-            jnp.concatenate([jnp.stack(mag), jnp.abs(xn) + jnp.abs(z)])
-            if mag
-            else jnp.abs(xn) + jnp.abs(z),
-        )
-    return jnp.stack(r), jnp.stack(s), jnp.stack(mag)
+        xn = x[np.asarray(sys.sensor_rows)]
+        sig2 = t.sigma.astype(x.dtype) ** 2
+        parts.append((xn - z, sig2, jnp.abs(xn) + jnp.abs(z)))
+    return tuple(jnp.concatenate([p[i] for p in parts]) for i in range(3))
 
 
-def _jacobian(model, sys, x, z):
-    return jax.jacfwd(lambda y: _rows(model, sys, y, z)[0])(x)
+def _jacobian(t: Trial, sys: System, x: Array, z: Array) -> Array:
+    return jax.jacfwd(lambda y: _rows(t, sys, y, z)[0])(x)
 
 
 def _depends(fn, *args) -> bool:
@@ -183,9 +283,10 @@ def _varies(model, fields, what: str) -> bool:
         index = {n: i for i, n in enumerate(model.component_names)}
         leaves = {n: {f: getattr(model.components[index[n]], f) for f in fs} for n, fs in fields}
         x, z = jnp.zeros((model.n_nodes,)), jnp.zeros((model.n_sensors,))
+        asm = assembly(model, x.dtype, fields)
         if what == "jacobian":
-            fn = lambda x, p: _jacobian(with_params(model, p), sys, x, z)  # noqa: E731
+            fn = lambda x, p: _jacobian(trial(asm, model.sensor_sigma, p), sys, x, z)  # noqa: E731
         else:
-            fn = lambda x, p: _rows(with_params(model, p), sys, x, z)[1]  # noqa: E731
+            fn = lambda x, p: _rows(trial(asm, model.sensor_sigma, p), sys, x, z)[1]  # noqa: E731
         known[(fields, what)] = _depends(fn, x, leaves)
     return known[(fields, what)]

@@ -13,7 +13,7 @@ from jax import Array
 
 from ..messages import cast
 from ._global_rows import _initial, _jacobian, _rows, _system
-from .one_pass import with_params
+from ._global_rows import trial as _trial_system
 
 # --- statistics under suspensions --------------------------------------------------
 
@@ -102,12 +102,12 @@ def _fit_general(J, r, s, mag, x, eps) -> _Fit:
     return _Fit(u, bw, jnp.sum(pos).astype(jnp.int32), conflict, x_hat, resid)
 
 
-def _general(model, sys, z, params, iterations, eps, rows, relinearize=0):
+def _general(model, asm, sys, z, params, iterations, eps, rows, relinearize=0):
     """Gauss–Newton to the unsuspended fit; under each mask of `rows` [n_masks, k] the
     fit again at that linearization with the mask's rows removed (masks as row weights:
     exact whatever the exact rows, missing readings and exact-only redundancies), after
     `relinearize` Gauss–Newton steps of its own from the unsuspended fit (0: none)."""
-    m = with_params(model, params)
+    m = _trial_system(asm, model.sensor_sigma, params)
     x = _initial(m, sys, z)
     for step in range(iterations + 1):
         r, s, mag = _rows(m, sys, x, z)
@@ -240,7 +240,7 @@ def _apply(f: _Factor, group, basis, dof, r, s, x0, table, reweigh=None):
     one matrix product and each trial keeps its own: dense work instead of per-trial
     gathers of [p, M] and [n_masks, k, p] matrices. Under a mask, D_R = ‖u‖² − ‖Q u‖²
     (Q orthonormal rows): exact to eps·D, far below any threshold for D < 1e4 / eps.
-    `reweigh` = (model, readings, params, observable): also return the row variances
+    `reweigh` = (model, asm, readings, params, observable): also return the row variances
     at the estimate ("settled"), for variances that depend on x.
     """
     rho, gam, pinv = basis
@@ -285,11 +285,15 @@ def _apply(f: _Factor, group, basis, dof, r, s, x0, table, reweigh=None):
     } | ({} if reweigh is None else {"reweighed": _reweigh(x, x0, *reweigh)})
 
 
-def _reweigh(x, x0, model, readings, params, observable):
+def _reweigh(x, x0, model, asm, readings, params, observable):
     model, params = cast(model, readings.dtype), cast(params, readings.dtype)
     sys = _system(model)
     x = jnp.where(observable[None, :], x, x0)
-    return jax.vmap(lambda z, p, x: _rows(with_params(model, p), sys, x, z)[1])(readings, params, x)
+
+    def variances(z, p, x):
+        return _rows(_trial_system(asm, model.sensor_sigma, p), sys, x, z)[1]
+
+    return jax.vmap(variances)(readings, params, x)
 
 
 _DENSE_GROUPS = 8
@@ -299,13 +303,13 @@ _MIN_GROUPS = 2
 
 
 @eqx.filter_jit
-def _linearize(model, readings, params):
+def _linearize(model, asm, readings, params):
     """Per trial: initial guess x0 [N], residuals r [M] and variances s [M] at x0."""
     model, params = cast(model, readings.dtype), cast(params, readings.dtype)
     sys = _system(model)
 
     def trial(z, p):
-        m = with_params(model, p)
+        m = _trial_system(asm, model.sensor_sigma, p)
         x0 = _initial(m, sys, z)
         r, s, _ = _rows(m, sys, x0, z)
         return x0, r, s
@@ -331,21 +335,22 @@ def _outputs(fit: _Fit, masked: _Fit | None, table):
 
 
 @eqx.filter_jit
-def _general_kernel(model, iterations, relinearize, eps, readings, params, rows, table):
+def _general_kernel(model, asm, iterations, relinearize, eps, readings, params, rows, table):
     model, params = cast(model, readings.dtype), cast(params, readings.dtype)
     sys = _system(model)
 
     def trial(z, p):
-        return _outputs(*_general(model, sys, z, p, iterations, eps, rows, relinearize), table)
+        fits = _general(model, asm, sys, z, p, iterations, eps, rows, relinearize)
+        return _outputs(*fits, table)
 
     return jax.vmap(trial)(readings, params)
 
 
 @eqx.filter_jit
-def _reference(model, z, params):
+def _reference(model, asm, z, params):
     model, params = cast(model, z.dtype), cast(params, z.dtype)
     sys = _system(model)
-    m = with_params(model, params)
+    m = _trial_system(asm, model.sensor_sigma, params)
     x = _initial(m, sys, z)
     r, s, _ = _rows(m, sys, x, z)
     return x, _jacobian(m, sys, x, z), s

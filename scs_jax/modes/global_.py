@@ -45,7 +45,7 @@ from jax import Array
 
 from ..consistency import ChiSquare
 from ._base import AbstractMode, Detection, NodeStats
-from ._global_rows import System, _system, _varies, system
+from ._global_rows import System, _system, _varies, assembly, system
 from ._global_solve import (
     _MIN_GROUPS,
     _apply,
@@ -142,7 +142,9 @@ class GlobalParity(AbstractMode):
         finite = np.asarray(jnp.all(jnp.isfinite(readings), axis=1))
         ref = int(np.argmax(finite)) if finite.any() else 0
         p_ref = jax.tree.map(lambda a: a[ref], params)
-        x_ref, J, s = _reference(model, readings[ref], p_ref)
+        fields = tuple(sorted((k, tuple(sorted(v))) for k, v in params.items()))
+        asm = assembly(model, dtype, fields)
+        x_ref, J, s = _reference(model, asm, readings[ref], p_ref)
         J, s = np.asarray(J, np.float64), np.asarray(s, np.float64)
         # J carries the rounding of the batch's dtype: rank decisions use its eps.
         basis = _cached_basis(J, s, eps)
@@ -155,15 +157,14 @@ class GlobalParity(AbstractMode):
                 + (f"Unobservable nodes: {names}. " if names else "")
                 + "Add sensors, or relations that tie the sensed nodes together."
             )
-        fields = tuple(sorted((k, tuple(sorted(v))) for k, v in params.items()))
         linear = not _varies(model, fields, "jacobian")
         fast = linear and basis.exact_only == 0 and self.solver == "auto"
-        return sys, basis, fast, finite, eps, fields
+        return sys, basis, fast, finite, eps, fields, asm
 
     def _run(self, model, readings, params, masks, table, place, carry=None):
         """Detection arrays (masks None) or {"consistent": [B, n_masks]}, and the carry."""
         prep = self._prepare(model, readings, params) if carry is None else carry.prep
-        sys, basis, fast, finite, eps, fields = prep
+        sys, basis, fast, finite, eps, fields, asm = prep
         if carry is not None:
             finite = carry.fast
         n = readings.shape[0]
@@ -174,7 +175,19 @@ class GlobalParity(AbstractMode):
         if fast:
             idx = np.flatnonzero(finite)
             ok, lin = self._fast(
-                model, readings, params, idx, basis, rows, table, eps, fields, out, carry, place
+                model,
+                asm,
+                readings,
+                params,
+                idx,
+                basis,
+                rows,
+                table,
+                eps,
+                fields,
+                out,
+                carry,
+                place,
             )
             todo = np.concatenate([idx[~ok], np.flatnonzero(~finite)])
         if todo.size:
@@ -184,7 +197,7 @@ class GlobalParity(AbstractMode):
             self._blocks(
                 _general_kernel,
                 np.sort(todo),
-                (model, its, relin, eps),
+                (model, asm, its, relin, eps),
                 readings,
                 params,
                 rows,
@@ -198,7 +211,7 @@ class GlobalParity(AbstractMode):
         return out, _Carry(prep, routed, lin)
 
     def _fast(
-        self, model, readings, params, idx, basis, rows, table, eps, fields, out, carry, place
+        self, model, asm, readings, params, idx, basis, rows, table, eps, fields, out, carry, place
     ):
         """Complete trials of a model with a constant Jacobian: one factorization per
         distinct variance vector (the host groups them over the whole call), a few
@@ -227,7 +240,7 @@ class GlobalParity(AbstractMode):
             if carry is not None:
                 x0, r, s = (a[take] for a in carry.lin)
             else:
-                x0, r, s = _linearize(model, z, p)
+                x0, r, s = _linearize(model, asm, z, p)
             x0s.append(x0)
             rs.append(r)
             ss.append(np.asarray(s))
@@ -244,7 +257,7 @@ class GlobalParity(AbstractMode):
                 jnp.asarray(ss[k]),
                 x0s[k],
                 table,
-                None if extra is None else (model, *extra),
+                None if extra is None else (model, asm, *extra),
             )
 
         # Iteratively reweighted: variances that depend on x are re-evaluated at the
