@@ -12,7 +12,9 @@ import numpy as np
 from jax import Array
 from jax.extend import core as jcore
 
+from ..families import families
 from ..model import CompiledModel
+from ._family_calls import _trial_index
 
 
 class System(NamedTuple):
@@ -154,9 +156,6 @@ _ASSEMBLY: dict = {}  # (id(model), dtype, fields) -> (model, Assembly); the mod
 def assembly(model: CompiledModel, dtype, fields: tuple = ()) -> Assembly:
     """The model's rows by families at `dtype`; `fields`: the per-trial params' fields,
     ((component, (field, ...)), ...)."""
-    from ..families import families
-    from ._family_calls import _trial_index
-
     dtype = jnp.dtype(dtype)
     key = (id(model), dtype, fields)
     hit = _ASSEMBLY.get(key)
