@@ -26,7 +26,7 @@ from jax import Array
 
 from .model import AbstractComponent, CompiledModel, Model, Relation, Sensor
 from .model._model import Group
-from .modes._global_rows import _jacobian, _rows, _system, assembly, trial
+from .modes._global_rows import _jacobian, _rows, _system, assembly, param_fields, trial
 from .modes.one_pass import with_params
 from .suspensions import candidate_masks
 
@@ -156,8 +156,7 @@ def _linearized(model, z, params):
 
     d = diagnose(model, z, mode="global", candidates=[model.object_names[0]], params=params)
     x = jnp.where(jnp.isfinite(d.estimate), d.estimate, 0.0)
-    fields = tuple(sorted((k, tuple(sorted(v))) for k, v in params.items()))
-    asm = assembly(model, jnp.asarray(z).dtype, fields)
+    asm = assembly(model, jnp.asarray(z).dtype, param_fields(params))
     return tuple(np.asarray(a) for a in (x, *_rows_and_jacobian(model, asm, z, params, x)))
 
 

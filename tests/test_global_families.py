@@ -11,12 +11,16 @@ import pytest
 from scs_jax import reference_global
 from scs_jax.apps.spacecraft.model import spacecraft_model
 from scs_jax.model import Gain, Model, Sensor
-from scs_jax.modes._global_rows import _initial, _jacobian, _rows, _system, assembly, trial
+from scs_jax.modes._global_rows import (
+    _initial,
+    _jacobian,
+    _rows,
+    _system,
+    assembly,
+    param_fields,
+    trial,
+)
 from tests.strategies import random_case
-
-
-def _fields(params) -> tuple:
-    return tuple(sorted((k, tuple(sorted(v))) for k, v in params.items()))
 
 
 def _plain(model, params, x, z):
@@ -48,7 +52,7 @@ def _plain(model, params, x, z):
 def _compare(model, z, params, x):
     """The families' rows of each trial against `_plain` (params {c: {f: [B, ...]}})."""
     sys = _system(model)
-    asm = assembly(model, jnp.float64, _fields(params))
+    asm = assembly(model, jnp.float64, param_fields(params))
 
     @jax.jit
     def families(x, z, p):

@@ -150,12 +150,17 @@ def _groups(fams, pos, rels) -> tuple[Group, ...]:
     )
 
 
+def param_fields(params) -> tuple:
+    """The per-trial params' fields as a hashable key: ((component, (field, ...)), ...)."""
+    return tuple(sorted((k, tuple(sorted(v))) for k, v in params.items()))
+
+
 _ASSEMBLY: dict = {}  # (id(model), dtype, fields) -> (model, Assembly); the model kept alive
 
 
 def assembly(model: CompiledModel, dtype, fields: tuple = ()) -> Assembly:
-    """The model's rows by families at `dtype`; `fields`: the per-trial params' fields,
-    ((component, (field, ...)), ...)."""
+    """The model's rows by families at `dtype`; `fields`: the per-trial params' fields
+    (`param_fields`)."""
     dtype = jnp.dtype(dtype)
     key = (id(model), dtype, fields)
     hit = _ASSEMBLY.get(key)

@@ -45,7 +45,7 @@ from jax import Array
 
 from ..consistency import ChiSquare
 from ._base import AbstractMode, Detection, NodeStats
-from ._global_rows import System, _system, _varies, assembly, system
+from ._global_rows import System, _system, _varies, assembly, param_fields, system
 from ._global_solve import (
     _MIN_GROUPS,
     _apply,
@@ -142,7 +142,7 @@ class GlobalParity(AbstractMode):
         finite = np.asarray(jnp.all(jnp.isfinite(readings), axis=1))
         ref = int(np.argmax(finite)) if finite.any() else 0
         p_ref = jax.tree.map(lambda a: a[ref], params)
-        fields = tuple(sorted((k, tuple(sorted(v))) for k, v in params.items()))
+        fields = param_fields(params)
         asm = assembly(model, dtype, fields)
         x_ref, J, s = _reference(model, asm, readings[ref], p_ref)
         J, s = np.asarray(J, np.float64), np.asarray(s, np.float64)
