@@ -25,6 +25,7 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check scs_jax tests benchmarks
 	$(BIN)/ruff format --check scs_jax tests benchmarks
+	$(BIN)/lint-imports
 
 # The API reference from the docstrings (Sphinx autodoc); any warning fails the build.
 docs: $(STAMP)

@@ -61,7 +61,7 @@ from scipy.stats import binomtest
 import scs_jax
 from scs_jax.apps.spacecraft import SpacecraftParams, no_fault, sensor_bias, sensor_names
 from scs_jax.apps.spacecraft.scenarios import sampler
-from scs_jax.low_level_stage import LowLevelStage
+from scs_jax.low_level import LowLevelStage
 from scs_jax.montecarlo import trial_keys
 from scs_jax.studies.accel import accel_study_model
 

@@ -201,7 +201,7 @@ def measure(model, readings, candidates, *, max_units: int, vmap_batch: int, pla
     `diagnose(method="unrolled")` end to end (public API), their compile times, and
     detection alone (`detect`)."""
     from scs_jax import detect, diagnose, notices
-    from scs_jax.planned import best_schedule
+    from scs_jax._testing import planned
     from scs_jax.suspensions import candidate_masks
 
     pfa = 0.001
@@ -229,7 +229,7 @@ def measure(model, readings, candidates, *, max_units: int, vmap_batch: int, pla
         # The unrolled kernel traces every candidate's changes: its size ("units",
         # relation evaluations + node tests) sets its compile time and memory; big ones
         # are skipped.
-        units = best_schedule(model, masks)[0].units  # the trials have complete readings
+        units = planned.best_schedule(model, masks)[0].units  # the trials have complete readings
         out["planned_units"] = units
         if units <= max_units:
             got = _best(lambda: run(r, "unrolled").suspects)

@@ -52,9 +52,10 @@ def _modes(n: int, pfa: float, repeat: int) -> dict:
     """One-pass vs global mode, same faulty trials, float32, singles + groups, `diagnose`
     end to end, in this run; compile = first call minus the best later call (the
     persistent cache is off). The global mode's suspects are compared with the plain
-    NumPy reference (`scs_jax.reference_global`) on a few float64 trials."""
-    from scs_jax import GlobalParity, diagnose, reference_global
+    NumPy reference (`scs_jax.reference.global_`) on a few float64 trials."""
+    from scs_jax import GlobalParity, diagnose
     from scs_jax.apps.spacecraft.model import spacecraft_model
+    from scs_jax.reference import global_ as reference_global
 
     p, readings = _faulty_readings(n, jnp.float32)
     model = spacecraft_model(p)
@@ -193,9 +194,9 @@ def _changes(args, head: int, pfa: float, log) -> list:
             )
         )
     # Issue 11, fifth pass: blocks of trials dispatched from one thread per CPU core
-    # (`kernel_call.THREADS`: None) vs from this thread alone (1). Warm calls,
+    # (`scs_jax.runtime.THREADS`: None) vs from this thread alone (1). Warm calls,
     # alternated, best of 2 * repeat each.
-    from scs_jax import kernel_call
+    from scs_jax import runtime as kernel_call
 
     for cands in ("singles", "pairs"):
         best = {1: np.inf, None: np.inf}
@@ -239,8 +240,9 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     jax.config.update("jax_enable_compilation_cache", False)  # honest compile times
-    from scs_jax import diagnose, reference
+    from scs_jax import diagnose
     from scs_jax.apps.spacecraft.model import spacecraft_model
+    from scs_jax.reference import one_pass as reference
 
     def log(rec):
         print(json.dumps(rec), file=sys.stderr, flush=True)

@@ -4,24 +4,24 @@ Declare a model from components, nodes and sensors; `build()` it; `diagnose` a b
 readings: detection and isolation under every suspension at once.
 """
 
+from . import _moved
 from . import parity as parity
 from . import persistence as persistence
 from . import stats as stats
+from .analysis import Explanation as Explanation
+from .analysis import Isolability as Isolability
+from .analysis import explain as explain
+from .analysis import isolability as isolability
+from .analysis import linear_isolability as linear_isolability
+from .analysis import linear_suspects as linear_suspects
 from .consistency import AbstractConsistencyTest as AbstractConsistencyTest
 from .consistency import ChiSquare as ChiSquare
 from .consistency import FixedThreshold as FixedThreshold
 from .consistency import Percent as Percent
-from .engine import Diagnosis as Diagnosis
-from .engine import NodeStats as NodeStats
-from .engine import PrecisionWarning as PrecisionWarning
-from .engine import detect as detect
-from .engine import diagnose as diagnose
-from .explain import Explanation as Explanation
-from .explain import explain as explain
-from .isolability import Isolability as Isolability
-from .isolability import isolability as isolability
-from .isolability import linear_isolability as linear_isolability
-from .isolability import linear_suspects as linear_suspects
+from .diagnosis import Diagnosis as Diagnosis
+from .diagnosis import PrecisionWarning as PrecisionWarning
+from .diagnosis import detect as detect
+from .diagnosis import diagnose as diagnose
 from .model import AbstractComponent as AbstractComponent
 from .model import Adder as Adder
 from .model import CompiledModel as CompiledModel
@@ -37,6 +37,7 @@ from .model import Sensor as Sensor
 from .model import SharedReadingWarning as SharedReadingWarning
 from .modes import AbstractMode as AbstractMode
 from .modes import GlobalParity as GlobalParity
+from .modes import NodeStats as NodeStats
 from .modes import OnePass as OnePass
 from .suspensions import candidate_masks as candidate_masks
 from .timeseries import Carry as Carry
@@ -44,3 +45,10 @@ from .timeseries import SeriesDiagnosis as SeriesDiagnosis
 from .timeseries import diagnose_series as diagnose_series
 
 __version__ = "0.1.0"
+
+_moved.install()
+
+
+def __getattr__(name: str):
+    # `scs_jax.engine` and the other module paths that moved (`scs_jax._moved`).
+    return _moved.attribute(name)

@@ -144,7 +144,7 @@ def main(argv=None) -> int:
 
     configure()
     if args.command == "demo":
-        from .demo import demo
+        from .apps.spacecraft.demo import demo
 
         demo(trials=args.trials, pfa=args.pfa, seed=args.seed, out=args.out)
         return 0

@@ -28,8 +28,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from ._validation import concrete as _concrete
 from .parity import NodeFit, fold, node_wls, node_wls_columns, where
-from .stats import _concrete, chi2_threshold
+from .stats import chi2_threshold
 
 __all__ = ["AbstractConsistencyTest", "ChiSquare", "FixedThreshold", "Percent"]
 

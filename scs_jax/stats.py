@@ -9,7 +9,6 @@ Arguments are validated (`ValueError` naming the argument) when they are concret
 values are not checked, so the same calls work inside transformations.
 """
 
-import functools
 import math
 
 import jax
@@ -17,6 +16,15 @@ import jax.numpy as jnp
 import numpy as np
 from jax.custom_derivatives import SymbolicZero
 from jax.scipy.special import gammainc, gammaincc, gammaln, logsumexp, ndtri, xlogy
+
+from ._validation import check as _check
+from ._validation import check_costs as _check_costs
+from ._validation import check_dof as _check_dof
+from ._validation import check_index as _check_index
+from ._validation import check_lam as _check_lam
+from ._validation import check_pfa as _check_pfa
+from ._validation import concrete as _concrete
+from ._validation import result_dtype as _dtype
 
 __all__ = [
     "chi2_sf",
@@ -37,74 +45,6 @@ _LOG_TINY = -1e4  # stands in for log 0 where a tangent must stay finite
 
 
 # ---------------------------------------------------------------------------- validation
-
-
-def _traced(x) -> bool:
-    """Whether `x` is a JAX tracer (inside jit / grad / vmap): the one tracer check of
-    the package's validation (its value cannot be checked there)."""
-    return isinstance(x, jax.core.Tracer)
-
-
-def _concrete(x) -> np.ndarray | None:
-    """`x` as a NumPy array, or None when it is traced (then it cannot be checked)."""
-    return None if _traced(x) else np.asarray(x)
-
-
-def _check(name: str, x, ok, expected: str) -> None:
-    v = _concrete(x)
-    if v is None:
-        return
-    good = np.broadcast_to(ok(v), v.shape)
-    if not good.all():
-        raise ValueError(f"{name} must {expected}; got {v[~good].flat[0].item()!r}")
-
-
-def _check_pfa(x, name="pfa", closed=False):
-    if closed:
-        _check(name, x, lambda v: (v >= 0) & (v <= 1), "lie in [0, 1]")
-    else:
-        _check(name, x, lambda v: (v > 0) & (v < 1), "lie in (0, 1)")
-
-
-def _check_dof(dof):
-    _check("dof", dof, lambda v: (v >= 1) & np.isfinite(v), "be finite and at least 1")
-
-
-def _check_lam(lam):
-    _check("lam", lam, lambda v: v >= 0, "be non-negative (+inf allowed)")
-
-
-def _check_costs(c1, c2):
-    for name, c in (("c1", c1), ("c2", c2)):
-        _check(name, c, lambda v: (v >= 0) & np.isfinite(v), "be finite and non-negative")
-    v1, v2 = _concrete(c1), _concrete(c2)
-    if v1 is not None and v2 is not None and np.any((v1 == 0) & (v2 == 0)):
-        raise ValueError("c1 and c2 must not both be zero; the FOM would be undefined")
-
-
-def _check_index(j, m: int):
-    v = _concrete(j)
-    if v is None:
-        return
-    if v.ndim != 0 or not np.issubdtype(v.dtype, np.integer):
-        raise ValueError(f"j must be an integer scalar index; got {v!r}")
-    if not 0 <= v < m:
-        raise ValueError(f"j must index one of the {m} values, 0 <= j < {m}; got {int(v)}")
-
-
-def _dtype(*xs) -> np.dtype:
-    """The floating dtype of the computation: the widest floating input, else the default."""
-
-    def weak(x):  # Python numbers, also once traced, defer to the other inputs
-        return getattr(getattr(x, "aval", x), "weak_type", False)
-
-    floats = [
-        x.dtype
-        for x in xs
-        if jnp.issubdtype(getattr(x, "dtype", int), jnp.floating) and not weak(x)
-    ]
-    dtype = functools.reduce(np.promote_types, floats) if floats else np.dtype(float)
-    return jax.dtypes.canonicalize_dtype(dtype)
 
 
 def _broadcast(dtype, **named) -> list[jax.Array]:

@@ -13,10 +13,11 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
+from jax import Array
 
 from .model import CompiledModel
 
-__all__ = ["candidate_masks", "minimal"]
+__all__ = ["candidate_masks", "minimal", "suspect_names"]
 
 
 def candidate_masks(
@@ -120,3 +121,16 @@ def minimal(model: CompiledModel, diagnosis, candidates="singles"):
     sus = np.asarray(diagnosis.suspects)
     redundant = (sus.astype(np.int32) @ covers.T.astype(np.int32)) > 0
     return eqx.tree_at(lambda d: d.suspects, diagnosis, jnp.asarray(sus & ~redundant))
+
+
+def suspect_names(suspects: Array, names: Sequence[str], trial: int) -> list[str]:
+    """Names of the suspects of one trial: `names[k]` where `suspects[trial, k]`.
+
+    suspects: [B, n] bool; names: [n]; trial: an int in [-B, B) (IndexError outside the
+    batch, naming its size).
+    """
+    n = suspects.shape[0]
+    if not isinstance(trial, int | np.integer) or not -n <= trial < n:
+        raise IndexError(f"trial {trial!r} is outside this batch of {n} trials.")
+    row = np.asarray(suspects[int(trial)])
+    return [name for name, s in zip(names, row, strict=True) if s]

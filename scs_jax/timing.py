@@ -47,7 +47,7 @@ def kernel_times(model, readings, *, repeat: int = 3, **diagnose_kwargs: Any) ->
     {"compile_s", "run_s"}, "diagnose": {...}, "batch"}. A kernel already compiled in
     this process (or loaded from the persistent cache) shows a small compile time."""
     from . import notices
-    from .engine import detect, diagnose
+    from .diagnosis import detect, diagnose
 
     detect_kwargs = {k: diagnose_kwargs[k] for k in _DETECT if k in diagnose_kwargs}
     out: dict[str, Any] = {"batch": int(readings.shape[0])}

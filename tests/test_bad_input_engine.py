@@ -17,10 +17,10 @@ import pytest
 
 from scs_jax import cli
 from scs_jax.consistency import ChiSquare, FixedThreshold, Percent
-from scs_jax.engine import _check_inputs, detect, diagnose, resolve_mode
+from scs_jax.diagnosis import check_inputs as _check_inputs
+from scs_jax.diagnosis import detect, diagnose, resolve_mode
 from scs_jax.examples import adder_gains, adder_gains_readings
-from scs_jax.model import Function, Gain, Group, Model, Sensor
-from scs_jax.model._model import NodeNameWarning, RedundancyWarning
+from scs_jax.model import Function, Gain, Group, Model, NodeNameWarning, RedundancyWarning, Sensor
 from scs_jax.modes import OnePass
 from scs_jax.parity import node_wls
 
@@ -312,7 +312,7 @@ def test_cli_demo_options_are_checked_before_any_work(argv, match, capsys):
 
 
 def test_demo_function_checks_its_options_before_any_work():
-    from scs_jax.demo import demo
+    from scs_jax.apps.spacecraft.demo import demo
 
     with pytest.raises(ValueError, match=r"pfa must lie in \(0, 1\); got 2"):
         demo(pfa=2)
@@ -323,7 +323,9 @@ def test_demo_function_checks_its_options_before_any_work():
 def test_chain_of_300_sensed_gains_diagnoses_in_bounded_blocks():
     """Issue 16's memory crash: a chain of 300 sensed gains was killed for memory on its
     first diagnosis. The family kernels run it in blocks bounded by BLOCK_VALUES values."""
-    from scs_jax.modes._family_calls import BLOCK_VALUES, block_size
+    from scs_jax._testing import family_calls
+
+    BLOCK_VALUES, block_size = family_calls.BLOCK_VALUES, family_calls.block_size
 
     n = 300
     comps = [Gain(f"g{i}", f"x{i - 1}", f"x{i}", 1.0) for i in range(1, n + 1)]

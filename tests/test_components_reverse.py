@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 import scs_jax as scs
-from scs_jax.model._components import explain_trace_error
+from scs_jax._testing import components
+
+explain_trace_error = components.explain_trace_error
 
 
 def _targets(component) -> list[tuple[tuple[str, ...], str]]:

@@ -27,10 +27,11 @@ MODULES = [
     "notices",
     "persistence",
     "timeseries",
-    "montecarlo_series",
     "low_level",
-    "low_level_stage",
     "hierarchy",
+    "diagnosis",
+    "analysis",
+    "runtime",
     "studies",
     "timing",
 ] + [name for name in ("modes",) if (PACKAGE / name).is_dir() or (PACKAGE / f"{name}.py").exists()]

@@ -6,13 +6,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from scs_jax import lanes
+from scs_jax._testing import lanes, one_pass, planned
 from scs_jax.consistency import ChiSquare, FixedThreshold
-from scs_jax.engine import _detect, _isolate, diagnose, threshold_table
+from scs_jax.diagnosis import diagnose
 from scs_jax.examples import adder_gains, adder_gains_readings
 from scs_jax.model import Function, Gain, Model, Sensor
-from scs_jax.planned import isolate as _isolate_planned
-from scs_jax.planned import schedule
+from scs_jax.modes import threshold_table
+
+_detect, _isolate = one_pass._detect, one_pass._isolate
+_isolate_planned, schedule = planned.isolate, planned.schedule
 
 
 def test_figs_4_to_7_adder_fault_isolates_to_boundary_superstructure():

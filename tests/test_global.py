@@ -1,5 +1,5 @@
 """The global mode (`scs_jax.modes.GlobalParity`): against the plain NumPy reference
-(`scs_jax.reference_global`), against scipy's χ², against hand-derived cases and the
+(`scs_jax.reference.global_`), against scipy's χ², against hand-derived cases and the
 one-pass mode where theory says they agree, and on bad input."""
 
 import os
@@ -11,10 +11,10 @@ import pytest
 import scipy.stats
 
 import scs_jax as scs
-from scs_jax import reference_global
-from scs_jax.isolability import linear_suspects
+from scs_jax.analysis import linear_suspects
 from scs_jax.model import Function, Gain, Model, Relation, Sensor
 from scs_jax.modes import GlobalParity
+from scs_jax.reference import global_ as reference_global
 from scs_jax.suspensions import candidate_masks
 from tests.strategies import random_case
 
@@ -241,10 +241,13 @@ def test_spacecraft_noise_free_faults_reach_the_linear_limit():
     """Every single fault of the spacecraft at vanishing noise (Fig. 16 and Fig. 17
     models): the global mode's suspects equal the linear-algebraic limit, case by case
     (RESULTS.md lists them beside the one-pass sets)."""
+    from scs_jax._testing import noise_free
     from scs_jax.apps.spacecraft import faults as F
     from scs_jax.apps.spacecraft.model import reading_columns, spacecraft_model
     from scs_jax.apps.spacecraft.simulator import simulate
-    from scs_jax.studies.noise_free import _fault_cases, noise_free_params
+    from scs_jax.studies.noise_free import noise_free_params
+
+    _fault_cases = noise_free._fault_cases
 
     params = noise_free_params(1e-6)
     cases = _fault_cases()

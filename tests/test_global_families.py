@@ -1,4 +1,4 @@
-"""The global mode's rows by relation families (`scs_jax.modes._global_rows.assembly`):
+"""The global mode's rows by relation families (`scs_jax.modes.global_.assembly`):
 residuals, variances, Jacobian and initial guess equal a plain evaluation relation by
 relation (`reference_global`'s rows, central differences, a breadth-first fill), with
 per-trial params; and the traced rows grow with the kinds, not with the relations."""
@@ -8,18 +8,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from scs_jax import reference_global
+from scs_jax._testing import global_rows, reference_global
 from scs_jax.apps.spacecraft.model import spacecraft_model
 from scs_jax.model import Gain, Model, Sensor
-from scs_jax.modes._global_rows import (
-    _initial,
-    _jacobian,
-    _rows,
-    _system,
-    assembly,
-    param_fields,
-    trial,
-)
+from scs_jax.modes.global_ import assembly, param_fields, trial
+from scs_jax.modes.global_ import jacobian as _jacobian
+from scs_jax.modes.global_ import rows as _rows
+from scs_jax.modes.global_ import system as _system
 from tests.strategies import random_case
 
 
@@ -57,7 +52,7 @@ def _compare(model, z, params, x):
     @jax.jit
     def families(x, z, p):
         t = trial(asm, model.sensor_sigma, p)
-        return (*_rows(t, sys, x, z)[:2], _jacobian(t, sys, x, z), _initial(t, sys, z))
+        return (*_rows(t, sys, x, z)[:2], _jacobian(t, sys, x, z), global_rows._initial(t, sys, z))
 
     for b in range(z.shape[0]):
         p = {c: {f: np.asarray(v)[b] for f, v in fs.items()} for c, fs in params.items()}

@@ -1,5 +1,5 @@
 """`GlobalParity(relinearize=True)` on a nonlinear model: every suspension solved by its
-own Gauss–Newton, as the per-trial reference (`scs_jax.reference_global`) solves it; and
+own Gauss–Newton, as the per-trial reference (`scs_jax.reference.global_`) solves it; and
 `isolability(mode="global")` reaching the linear limit there."""
 
 import jax.numpy as jnp
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import scs_jax as scs
-from scs_jax import reference_global
+from scs_jax.reference import global_ as reference_global
 from scs_jax.suspensions import candidate_masks
 
 K, C, Q = 0.8, 2.0, 1e-4

@@ -14,13 +14,7 @@ import pytest
 
 import scs_jax
 from scs_jax import AbstractComponent, Gain, Group, Model, Relation, Sensor
-from scs_jax.hierarchy import (
-    CompiledHierarchy,
-    Hierarchy,
-    Subsystem,
-    diagnose_hierarchy,
-    flatten,
-)
+from scs_jax.hierarchy import CompiledHierarchy, Hierarchy, Subsystem, diagnose_hierarchy, flatten
 
 SIGMA, PFA = 0.01, 1e-6
 KM, KI, KP = 2.0, 3.0, 0.5

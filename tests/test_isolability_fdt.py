@@ -3,7 +3,7 @@
 FDT's `DiagnosisModel.IsolabilityAnalysis()` returns im [n_f, n_f] with im[i, j] = 1
 when fault i cannot be isolated from fault j (its docstring states the converse, but
 the code sets im[i, j] = 0 exactly when f_i stays detectable with f_j's equations
-removed): the same reading as `scs_jax.isolability`'s matrix[i, j] = "candidate j is a
+removed): the same reading as `scs.isolability`'s matrix[i, j] = "candidate j is a
 suspect when object i is faulty". Each FDT equation carries one fault, named
 "f" + the scs object it belongs to, so the matrices compare entry by entry.
 
@@ -12,7 +12,7 @@ its structural isolability unless some structurally nonsingular block of the
 constraint Jacobian is numerically singular (parallel thrust directions, a balanced
 bridge). `_rank_isolability` below checks that these two systems have no such block,
 with an independent rank computation on the jacfwd linearization of the forward
-relations; so `scs_jax.isolability` (global parity at vanishing noise) must return
+relations; so `scs.isolability` (global parity at vanishing noise) must return
 exactly FDT's matrix, and is asserted to.
 """
 
@@ -25,11 +25,7 @@ from scipy import stats
 
 import scs_jax as scs
 from scs_jax.examples.power_bus import power_bus_model, power_bus_nominal
-from scs_jax.examples.three_tank import (
-    three_tank_model,
-    three_tank_nominal,
-    three_tank_readings,
-)
+from scs_jax.examples.three_tank import three_tank_model, three_tank_nominal, three_tank_readings
 from scs_jax.montecarlo import wilson
 
 fdt = pytest.importorskip("faultdiagnosistoolbox")

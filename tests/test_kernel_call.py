@@ -1,4 +1,4 @@
-"""`kernel_call.in_threads`: blocks of trials dispatched from several threads give the
+"""`runtime.in_threads`: blocks of trials dispatched from several threads give the
 same results, in order, as one thread; the caller's context holds in the workers."""
 
 import contextvars
@@ -7,9 +7,11 @@ import threading
 import numpy as np
 import pytest
 
-from scs_jax import engine, kernel_call
+from scs_jax import diagnosis as engine
+from scs_jax import runtime
+from scs_jax._testing import kernel_call, one_pass
 from scs_jax.examples import adder_gains, adder_gains_readings
-from scs_jax.modes import one_pass
+from scs_jax.suspensions import candidate_masks
 
 _tag = contextvars.ContextVar("tag", default="unset")
 
@@ -31,7 +33,7 @@ def _assert_same(a, b):
 
 
 def test_in_threads_keeps_order_and_context(monkeypatch):
-    monkeypatch.setattr(kernel_call, "THREADS", 3)
+    monkeypatch.setattr(runtime, "THREADS", 3)
     seen = []
 
     def fn(x):
@@ -40,7 +42,7 @@ def test_in_threads_keeps_order_and_context(monkeypatch):
 
     token = _tag.set("caller")
     try:
-        out = kernel_call.in_threads(fn, range(12))
+        out = runtime.in_threads(fn, range(12))
     finally:
         _tag.reset(token)
     assert out == [x * x for x in range(12)]
@@ -54,7 +56,7 @@ def test_in_threads_keeps_order_and_context(monkeypatch):
 
 
 def test_in_threads_raises_a_worker_error(monkeypatch):
-    monkeypatch.setattr(kernel_call, "THREADS", 2)
+    monkeypatch.setattr(runtime, "THREADS", 2)
 
     def fn(x):
         if x == 3:
@@ -62,14 +64,14 @@ def test_in_threads_raises_a_worker_error(monkeypatch):
         return x
 
     with pytest.raises(ValueError, match="block 3"):
-        kernel_call.in_threads(fn, range(5))
+        runtime.in_threads(fn, range(5))
 
 
 def test_threads_default_and_override(monkeypatch):
-    monkeypatch.setattr(kernel_call, "THREADS", None)
-    assert kernel_call.threads() >= 1  # the CPU cores here (tests run on the CPU)
-    monkeypatch.setattr(kernel_call, "THREADS", 0)
-    assert kernel_call.threads() == 1
+    monkeypatch.setattr(runtime, "THREADS", None)
+    assert runtime.threads() >= 1  # the CPU cores here (tests run on the CPU)
+    monkeypatch.setattr(runtime, "THREADS", 0)
+    assert runtime.threads() == 1
 
 
 @pytest.mark.parametrize("candidates", ["singles", "pairs"])
@@ -78,17 +80,17 @@ def test_diagnose_in_threads_equals_one_thread(monkeypatch, candidates):
     model = adder_gains(sigma=0.1)
     n = 9000
     r = _adder_trials(n, seed=5, biased=(4, 0.2), missing=(2, 0.05))
-    real, sizes = kernel_call.in_threads, []
+    real, sizes = runtime.in_threads, []
 
     def spy(fn, items):
         items = list(items)
         sizes.append(len(items))
         return real(fn, items)
 
-    monkeypatch.setattr(kernel_call, "in_threads", spy)
+    monkeypatch.setattr(runtime, "in_threads", spy)
     runs = []
     for k in (1, 2):
-        monkeypatch.setattr(kernel_call, "THREADS", k)
+        monkeypatch.setattr(runtime, "THREADS", k)
         runs.append(engine.diagnose(model, r, pfa=0.01, candidates=candidates))
     a, b = runs
     assert max(sizes) >= 3  # several blocks: the workers ran some
@@ -102,8 +104,8 @@ def test_in_background_returns_raises_and_keeps_context():
 
     token = _tag.set("caller")
     try:
-        ok = kernel_call.in_background(fn, 7)
-        bad = kernel_call.in_background(lambda: 1 / 0)
+        ok = runtime.in_background(fn, 7)
+        bad = runtime.in_background(lambda: 1 / 0)
     finally:
         _tag.reset(token)
     assert ok.result(timeout=30) == (7, "caller", "scs_jax-compile")
@@ -118,7 +120,7 @@ def test_pairs_isolation_kernel_compiles_ahead_once(monkeypatch, per_trial):
     model = adder_gains(sigma=0.1)
     n = 600
     r = _adder_trials(n, seed=9, biased=(1, 0.3), missing=(3, 0.1))
-    _, masks = engine.candidate_masks(model, "pairs")
+    _, masks = candidate_masks(model, "pairs")
     parts = [rows for rows, _ in one_pass._parts(model, r, masks) if rows.size]
     real, threads = kernel_call.compile_ahead, []
 
@@ -136,7 +138,7 @@ def test_pairs_isolation_kernel_compiles_ahead_once(monkeypatch, per_trial):
     assert kernel_call._jitted_cpu._cache_size() == 1 + len(parts)
     assert 0 < int(np.sum(a.detected)) < n and np.any(a.suspects)
 
-    monkeypatch.setattr(engine.OnePass, "compile_isolation", lambda self, *a, **k: None)
+    monkeypatch.setattr(one_pass.OnePass, "compile_isolation", lambda self, *a, **k: None)
     b = engine.diagnose(model, r, pfa=0.01, candidates="pairs", params=params)
     _assert_same(a, b)
 
@@ -145,15 +147,15 @@ def test_gc_paused_nests_and_restores_the_collector():
     import gc
 
     assert gc.isenabled()
-    with kernel_call.gc_paused():
+    with runtime.gc_paused():
         assert not gc.isenabled()
-        with kernel_call.gc_paused():  # nested (or another thread's): the last one ends it
+        with runtime.gc_paused():  # nested (or another thread's): the last one ends it
             assert not gc.isenabled()
         assert not gc.isenabled()
     assert gc.isenabled()
     gc.disable()  # a caller that runs without the collector keeps it off
     try:
-        with kernel_call.gc_paused():
+        with runtime.gc_paused():
             pass
         assert not gc.isenabled()
     finally:

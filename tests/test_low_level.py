@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy import optimize, stats
 
-from scs_jax import low_level
+from scs_jax._testing import low_level
 from scs_jax.low_level import expected_detection, expected_lambda, redundant_check
 
 N_MC = 200_000

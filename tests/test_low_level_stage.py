@@ -1,4 +1,4 @@
-"""Low-level stage before SCS (scs_jax.low_level_stage; thesis §3.1.2, Fig. 9).
+"""Low-level stage before SCS (scs_jax.low_level.LowLevelStage; thesis §3.1.2, Fig. 9).
 
 Oracle: the documented composition written out trial by trial in plain Python:
 `redundant_check` of each set, the reduced model declared by hand (σ of each fused
@@ -13,11 +13,10 @@ import numpy as np
 import pytest
 
 import scs_jax
-from scs_jax import low_level
+from scs_jax._testing import low_level
 from scs_jax.apps.spacecraft import SpacecraftParams
 from scs_jax.apps.spacecraft.model import spacecraft_model
-from scs_jax.low_level import redundant_check
-from scs_jax.low_level_stage import LowLevelStage
+from scs_jax.low_level import LowLevelStage, redundant_check
 
 PFA, SCS_PFA = 0.01, 0.01
 SIG = {"su": 0.05, "x1": 0.1, "x2": 0.15, "x3": 0.2, "ya": 0.04, "yb": 0.06}

@@ -4,8 +4,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from scs_jax.engine import diagnose, propagate
+from scs_jax.diagnosis import diagnose
 from scs_jax.model import Adder, Function, Gain, Group, Linear, Model, Relation, Sensor
+from scs_jax.modes.one_pass import propagate
 
 
 def _values_at(model, readings, target):

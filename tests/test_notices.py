@@ -13,6 +13,7 @@ import pytest
 
 import scs_jax as scs
 from scs_jax import jaxconfig, montecarlo, notices
+from scs_jax._testing import inputs
 
 NOTICE = "scs_jax: compiling"
 _keys = itertools.count()
@@ -132,7 +133,7 @@ def test_import_changes_no_jax_setting():
 
 def test_diagnose_detect_and_diagnose_series_default_the_cache(monkeypatch):
     calls = []
-    monkeypatch.setattr(scs._inputs, "default_cache", lambda: calls.append(1))
+    monkeypatch.setattr(inputs, "default_cache", lambda: calls.append(1))
     model = _model(2.0)  # compiled by an earlier test in this file, or now
     z = np.tile([1.0, 2.0, 2.0], (8, 1))
     scs.diagnose(model, z, pfa=0.01)

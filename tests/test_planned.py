@@ -1,10 +1,10 @@
 """Planned isolation's build step and the lane-layout kernels.
 
-The exactness argument of `scs_jax.planned` (a pair {a, b} is its singles' results plus
-joint work on R_a ∩ R_b and N_a ∩ N_b) rests on one property of `plan`: the closure of
-a union is the union of the closures. Checked here on every pair of objects of random
-models; the kernels' results against `scs_jax.reference` are in
-test_reference_equivalence.py.
+The exactness argument of the planned isolation (`modes.one_pass._planned`: a pair
+{a, b} is its singles' results plus joint work on R_a ∩ R_b and N_a ∩ N_b) rests on one
+property of `plan`: the closure of a union is the union of the closures. Checked here on
+every pair of objects of random models; the kernels' results against
+`scs_jax.reference.one_pass` are in test_reference_equivalence.py.
 """
 
 import itertools
@@ -14,10 +14,11 @@ import numpy as np
 import pytest
 from strategies import random_case
 
-from scs_jax import engine, kernel_call, lanes, planned
+from scs_jax import diagnosis as engine
+from scs_jax._testing import kernel_call, lanes, one_pass, planned, validate_params
 from scs_jax.consistency import ChiSquare
 from scs_jax.examples import adder_gains, adder_gains_readings
-from scs_jax.modes import one_pass
+from scs_jax.modes import threshold_table
 from scs_jax.suspensions import candidate_masks
 
 
@@ -112,8 +113,8 @@ def test_lane_detection_in_blocks_equals_per_trial_detection():
     r[rng.random(8192) < 0.05, 1] = np.nan
     r = jnp.asarray(r)
     test = ChiSquare(jnp.asarray(0.01))
-    table = engine.threshold_table(model, test, r.dtype)
-    want = engine._detect(model, r, {}, test, table)
+    table = threshold_table(model, test, r.dtype)
+    want = one_pass._detect(model, r, {}, test, table)
     got = lanes.detect(model, r, {}, test, table)
     assert 0 < int(np.sum(np.any(want.reject, axis=1))) < 8192
     _assert_same_stats(got, want)
@@ -142,13 +143,13 @@ def test_family_kernels_compile_once_per_model_whatever_the_batch_size():
     for n in (5, 300, 4097):
         r = adder_gains_readings(0.0).repeat(n, 0) + rng.normal(0, 0.1, (n, 5))
         engine.diagnose(model, r, pfa=0.01)
-    # Singles: one kernel detects and isolates (`flat.detect_isolate`).
+    # Singles: one kernel detects and isolates (`_kernels.detect_isolate`).
     assert kernel_call.cache_size() - before <= 1
 
 
 @pytest.mark.parametrize("topology, candidates", [(1, "singles"), (6, "pairs")])
 def test_one_kernel_that_detects_and_isolates_equals_the_two_kernels(topology, candidates):
-    # `flat.detect_isolate` runs the isolation program whose unit 0 is the detection;
+    # `_kernels.detect_isolate` runs the isolation program whose unit 0 is the detection;
     # random models with NaNs (two schedules), per-trial params and per-node P(FA).
     case = random_case(topology, 1, batch=200)
     if case.loop:
@@ -156,8 +157,8 @@ def test_one_kernel_that_detects_and_isolates_equals_the_two_kernels(topology, c
     model = case.declared.build()
     test = ChiSquare(jnp.asarray(case.pfa))
     r = jnp.asarray(case.readings)
-    table = engine.threshold_table(model, test, r.dtype)
-    params = engine._validate_params(model, case.params, r.shape[0])
+    table = threshold_table(model, test, r.dtype)
+    params = validate_params(model, case.params, r.shape[0])
     _, masks = candidate_masks(model, candidates)
     mode, place = one_pass.OnePass(), lambda t: t
     want = mode.detect(model, r, params, test, table, place).tests

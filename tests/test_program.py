@@ -1,18 +1,20 @@
-"""`scs_jax.program`: each level's outputs are one contiguous block of rows, written in
-the kernel's order (`flat._propagate` writes a level with one dynamic_update_slice),
-and every row an item or a test reads was written by an earlier level."""
+"""The one-pass program (`modes.one_pass._program`): each level's outputs are one
+contiguous block of rows, written in the kernel's order (`_kernels._propagate` writes a
+level with one dynamic_update_slice), and every row an item or a test reads was written
+by an earlier level."""
 
 import numpy as np
 import pytest
 
+from scs_jax._testing import planned, program
 from scs_jax.apps.spacecraft.model import spacecraft_model
 from scs_jax.examples import adder_gains
 from scs_jax.examples.three_tank import three_tank_model
-from scs_jax.families import families
-from scs_jax.model import Gain, Model, Sensor
-from scs_jax.planned import best_schedule
-from scs_jax.program import detection_program, isolation_program
+from scs_jax.model import Gain, Model, Sensor, families
 from scs_jax.suspensions import candidate_masks
+
+best_schedule = planned.best_schedule
+detection_program, isolation_program = program.detection_program, program.isolation_program
 
 
 def _sensed_ends_chain(n):
@@ -68,7 +70,7 @@ def test_levels_write_contiguous_blocks_and_read_only_earlier_ones(build):
 
 
 def test_pairs_test_bits_are_the_bases_node_bits():
-    # `flat._pairs` packs each base's rejects with test_bits: bit v % 32 of word v // 32
+    # `_kernels._pairs` packs each base's rejects with test_bits: bit v % 32 of word v // 32
     # for a test of node v, nothing for padding; only nodes the base changes (node_bits:
     # those it recomputes, some of which have no test).
     model = spacecraft_model()

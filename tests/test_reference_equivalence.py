@@ -38,10 +38,12 @@ import numpy as np
 import pytest
 from strategies import random_case
 
-from scs_jax import engine, reference
+from scs_jax import diagnosis as engine
+from scs_jax._testing import one_pass, reference, validate_params
 from scs_jax.consistency import ChiSquare, FixedThreshold, Percent
 from scs_jax.examples.adder_gains import adder_gains, adder_gains_readings
 from scs_jax.model import Gain, Model, Sensor
+from scs_jax.modes import threshold_table
 from scs_jax.suspensions import candidate_masks
 
 TOPOLOGIES = int(os.environ.get("SCS_REFERENCE_TOPOLOGIES", 6))
@@ -296,16 +298,16 @@ def test_a_new_gain_value_compiles_nothing(caplog):
 def test_lane_detection_equals_per_trial_detection(topology):
     # Large batches detect with the lane-layout kernel: the same decisions, and the same
     # numbers up to the order of floating-point sums (a few ulp).
-    from scs_jax import lanes
+    from scs_jax._testing import lanes
 
     case, model = _case(topology, 1)
     tests = [ChiSquare(case.pfa)]
     if topology == 0:
         tests += [FixedThreshold(case.ft), Percent(case.percent)]
     for test in tests:
-        table = engine.threshold_table(model, test, case.readings.dtype)
-        params = engine._validate_params(model, case.params, case.readings.shape[0])
-        want = engine._detect(model, case.readings, params, test, table)
+        table = threshold_table(model, test, case.readings.dtype)
+        params = validate_params(model, case.params, case.readings.shape[0])
+        want = one_pass._detect(model, case.readings, params, test, table)
         got = lanes.detect(model, case.readings, params, test, table)
         for name, a, b in zip(want._fields, want, got, strict=True):
             if name in ("reject", "dof", "threshold"):

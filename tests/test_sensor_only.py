@@ -6,8 +6,8 @@ import pytest
 from scipy import stats
 
 import scs_jax as scs
-from scs_jax import reference
 from scs_jax.low_level import redundant_check
+from scs_jax.reference import one_pass as reference
 
 SIGMA = np.array([0.1, 0.1, 0.2])
 

@@ -12,12 +12,13 @@ import jax
 import numpy as np
 import pytest
 
+from scs_jax import _testing as testing
 from scs_jax import cli
 from scs_jax.apps.spacecraft import faults as F
 from scs_jax.apps.spacecraft.model import spacecraft_model
 from scs_jax.apps.spacecraft.params import SpacecraftParams, force_directions
 from scs_jax.apps.spacecraft.simulator import simulate
-from scs_jax.engine import diagnose
+from scs_jax.diagnosis import diagnose
 from scs_jax.studies import fig20 as fig20_study
 from scs_jax.studies import sigma_cmd as sd
 from scs_jax.studies.accel import FIG22_BIAS, accel_node_sigmas
@@ -133,7 +134,7 @@ def test_slope_se_by_hand():
     p1, p2 = 10.5 / 1001, 20.5 / 1001
     # OLS weights ±1 / (x2 − x1) = ±1000
     want = np.sqrt(1000**2 * (p1 * (1 - p1) + p2 * (1 - p2)) / 1000)
-    assert fig20_study._slope_se(pts) == pytest.approx(want, rel=1e-12)
+    assert testing.fig20._slope_se(pts) == pytest.approx(want, rel=1e-12)
 
 
 def test_quick_sweep_writes_its_outputs(sweep):

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from scs_jax._testing import maneuver
 from scs_jax.apps.spacecraft import (
     Faults,
     SpacecraftParams,
@@ -23,7 +24,6 @@ from scs_jax.apps.spacecraft import (
 from scs_jax.apps.spacecraft.maneuver import (
     FAULT_KINDS,
     TimeFaults,
-    _simulate_batch,
     bias,
     concat,
     drift,
@@ -263,13 +263,13 @@ def test_fix_noise_is_a_separate_stream(params, faults, key, run):
 
 
 def test_per_trajectory_commands_and_no_recompile(params, faults, key, run):
-    size = _simulate_batch._cache_size()
+    size = maneuver._simulate_batch._cache_size()
     cmd = np.tile(firing_schedule(T), (7, 1, 1))
     cmd[0] = firing_schedule(T, pattern="random", seed=5)
     r = simulate_maneuver(
         params.replace(gps_sd=3.0), jax.random.key(2), no_fault(7), cmd, dtype=F64
     )
-    assert _simulate_batch._cache_size() == size
+    assert maneuver._simulate_batch._cache_size() == size
     assert_equal(r.commands, cmd)
     assert r.fix.shape == (7, T, 6) and r.active.dtype == jnp.bool_
 
@@ -283,7 +283,7 @@ def test_scan_not_a_python_loop(params, faults):
             for k in ("kind", "thruster", "sensor", "onset")
         )
         fault += (jnp.zeros(1), jnp.ones(1, jnp.int32), jnp.zeros(1, jnp.int32))
-        jaxpr = jax.make_jaxpr(functools.partial(_simulate_batch, dtype=np.dtype(F64)))(
+        jaxpr = jax.make_jaxpr(functools.partial(maneuver._simulate_batch, dtype=np.dtype(F64)))(
             params,
             jax.random.split(jax.random.key(0), 1),
             jnp.ones((1, n_steps, 11)),

@@ -6,8 +6,8 @@ import pytest
 
 from scs_jax.apps.spacecraft.model import reading_columns, spacecraft_model
 from scs_jax.apps.spacecraft.params import SpacecraftParams, force_directions
-from scs_jax.engine import propagate
 from scs_jax.model import Model, Sensor
+from scs_jax.modes.one_pass import propagate
 
 
 def nominal_readings(p: SpacecraftParams) -> np.ndarray:
@@ -81,7 +81,7 @@ def test_force_to_command_reverse_variance_eq_4_16():
 def test_nominal_noise_free_readings_are_consistent_everywhere():
     p = SpacecraftParams()
     m = spacecraft_model(p)
-    from scs_jax.engine import diagnose
+    from scs_jax.diagnosis import diagnose
 
     d = diagnose(m, nominal_readings(p)[None], pfa=0.001)
     assert not bool(d.detected[0])

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from scs_jax._testing import simulator
 from scs_jax.apps.spacecraft import (
     LN200_ACCEL_SD,
     LN200_RW,
@@ -41,7 +42,8 @@ from scs_jax.apps.spacecraft import (
     thruster_stuck_off,
     thruster_stuck_on,
 )
-from scs_jax.apps.spacecraft.simulator import _simulate_batch
+
+_simulate_batch = simulator._simulate_batch
 
 N = 20_000
 M = 10_000.0

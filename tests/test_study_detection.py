@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from scs_jax._testing import studies_common
 from scs_jax.apps.spacecraft import faults as F
 from scs_jax.apps.spacecraft.model import spacecraft_model
 from scs_jax.apps.spacecraft.params import SpacecraftParams
 from scs_jax.apps.spacecraft.scenarios import sampler
 from scs_jax.montecarlo import run
-from scs_jax.studies._common import point_seed
 from scs_jax.studies.fig20 import FIG20_PFAS, fig20
 from scs_jax.studies.fig21 import FIG21_CHUNK, fig21, stuck_off_expected_extra
 from scs_jax.studies.noise_free import noise_free, noise_free_markdown
@@ -128,7 +128,7 @@ def test_fig21_counts_equal_the_monte_carlo_harness(f21):
         model,
         sample,
         report["trials"],
-        seed=point_seed(0, 0),
+        seed=studies_common.point_seed(0, 0),
         chunk_size=FIG21_CHUNK,
         pfa=report["pfa"],
     )

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
+from scs_jax import _testing as testing
 from scs_jax.apps.spacecraft.params import LN200_ACCEL_SD, SpacecraftParams
 from scs_jax.studies import accel, fig27, roc
 
@@ -81,7 +82,7 @@ def test_accel_node_sigmas_and_lambda_by_hand():
     sig = accel.accel_node_sigmas(p)
     f_sd = math.sqrt(3 * 10.0**2 + 1.0**2) / 10_000  # thrusters 1–3 on x, env 1 N
     np.testing.assert_allclose(sig, [0.00212, f_sd, 2.4], rtol=1e-12)
-    lam = accel._expected(p, 9 * 0.00212, 0.01, True)["lambda"]
+    lam = testing.accel._expected(p, 9 * 0.00212, 0.01, True)["lambda"]
     w = 1 / sig**2
     assert lam == pytest.approx((9 * 0.00212) ** 2 * w[0] * (1 - w[0] / w.sum()), rel=1e-9)
     red = accel.accel_node_sigmas(p.replace(redundant_accel=True), gps_to_accel=False)

@@ -10,9 +10,11 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from scs_jax import _inputs
-from scs_jax._inputs import _chi2_table, _threshold_kernel, _thresholds
+from scs_jax._testing import inputs as _inputs
 from scs_jax.consistency import ChiSquare, FixedThreshold, Percent
+
+_chi2_table, _threshold_kernel = _inputs._chi2_table, _inputs._threshold_kernel
+_thresholds = _inputs._thresholds
 
 PFA = np.array([1e-9, 1e-4, 0.003, 0.01, 0.2, 0.5, 0.9])
 

@@ -163,7 +163,7 @@ def test_series_bad_input():
 
 
 def _sampler(model, steps=12):
-    from scs_jax.montecarlo_series import SeriesTrials
+    from scs_jax.montecarlo import SeriesTrials
 
     def sample(keys, index):
         n = keys.shape[0]
@@ -180,8 +180,7 @@ def _sampler(model, steps=12):
 
 def test_run_series_chunks_equal_one_run_and_persistence_metrics(capsys):
     from scs_jax import persistence as ps
-    from scs_jax.montecarlo import trial_keys
-    from scs_jax.montecarlo_series import run_series, series_metrics
+    from scs_jax.montecarlo import run_series, series_metrics, trial_keys
 
     model = _small()
     sample = _sampler(model)
@@ -211,7 +210,7 @@ def test_run_series_chunks_equal_one_run_and_persistence_metrics(capsys):
 
 
 def test_run_series_bad_sampler():
-    from scs_jax.montecarlo_series import SeriesTrials, run_series
+    from scs_jax.montecarlo import SeriesTrials, run_series
 
     model = _small()
     with pytest.raises(TypeError, match="the sampler must return SeriesTrials"):

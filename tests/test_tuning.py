@@ -126,7 +126,9 @@ def test_tune_accepts_any_optax_transformation_and_does_not_retrace():
     opt = optax.chain(optax.clip_by_global_norm(1.0), optax.sgd(5.0, momentum=0.9))
     res = tu.tune(stats, W, optimizer=opt, steps=5, tau=0.2)
     assert np.all(np.isfinite(res.theta))
-    from scs_jax.tuning._gradient import _step_jit
+    from scs_jax._testing import tuning_gradient
+
+    _step_jit = tuning_gradient._step_jit
 
     size = _step_jit._cache_size()
     tu.tune(stats, W, optimizer=opt, steps=5, tau=0.2, init=0.02)
@@ -156,7 +158,9 @@ def _hard_pfa(stats, pfa):
 def test_bound_is_met_on_calibration_trials():
     stats = _synthetic(special=False, n_nominal=2000)
     # Default: every other nominal trial is kept from the optimizer and checked at the end.
-    from scs_jax.tuning._data import _split_nominal
+    from scs_jax._testing import tuning_data
+
+    _split_nominal = tuning_data._split_nominal
 
     res = tu.tune(stats, W, steps=40, max_system_pfa=0.02, bound_z=1.0)
     _, cal = _split_nominal(stats)
@@ -213,7 +217,9 @@ def test_coordinate_search_is_coordinatewise_optimal():
 
 
 def test_chi2_logsf_closed_form_matches_scipy():
-    from scs_jax.tuning._thresholds import _chi2_logsf_int
+    from scs_jax._testing import tuning_thresholds
+
+    _chi2_logsf_int = tuning_thresholds._chi2_logsf_int
 
     x = np.array([0.0, 1e-3, 0.5, 3.0, 30.0, 300.0])
     for k in (1, 2, 3, 4, 7, 60):

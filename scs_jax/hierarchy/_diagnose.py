@@ -11,9 +11,9 @@ import jax
 import numpy as np
 from jax import Array
 
-from .._rows import suspect_names
-from ..engine import Diagnosis, diagnose
+from ..diagnosis import Diagnosis, diagnose
 from ..modes import OnePass
+from ..suspensions import suspect_names
 from ._declare import CompiledHierarchy
 from ._tables import _SEP, _WHOLE
 

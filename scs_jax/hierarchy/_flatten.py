@@ -8,8 +8,16 @@ from collections.abc import Mapping
 
 import equinox as eqx
 
-from ..model import AbstractComponent, CompiledModel, Group, Model, Relation, Sensor
-from ..model_edit import groups_of, sensors_of
+from ..model import (
+    AbstractComponent,
+    CompiledModel,
+    Group,
+    Model,
+    Relation,
+    Sensor,
+    groups_of,
+    sensors_of,
+)
 from ._declare import CompiledHierarchy, Hierarchy
 from ._tables import _SEP
 

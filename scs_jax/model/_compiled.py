@@ -150,7 +150,7 @@ class CompiledModel(eqx.Module):
         """A text summary: sizes, every node's values and dof (one-pass, all values
         available), and warnings (nodes never tested, sensors that add nothing, a loop,
         shared readings)."""
-        from ..families import families
+        from ._families import families
 
         n_kinds = len(families(self, jnp.result_type(float)).kinds)
         readers = {src.node for spec in self.relations for src in spec.sources}

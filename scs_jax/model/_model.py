@@ -182,10 +182,10 @@ class Model:
                         f"{sorted(ports)}, and not write a node it reads."
                     )
                 rels.append((ci, li, r))
-        # Trace each relation function once per kind (`scs_jax.families`: same class,
+        # Trace each relation function once per kind (`scs_jax.model.families`: same class,
         # static fields and field shapes): its first and last member, not all of them
         # (tracing every relation of a 10,000-object model took most of its build).
-        from ..families import cheap_key
+        from ._families import cheap_key
 
         kinds: dict = {}
         for ci, li, r in rels:

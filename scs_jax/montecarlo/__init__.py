@@ -12,6 +12,9 @@ Sweeps write one JSON line per finished point and skip finished points when reru
 an interrupted sweep resumes without redoing or losing work: killed at any byte, it
 keeps every finished point, and processes sharing a file write each point once.
 
+Over time: `run_series` runs `diagnose_series` in chunks of a `SeriesTrials` sampler
+and tallies each persistence rule's time metrics (`series_metrics`).
+
 Bad options raise `TypeError` / `ValueError` naming the argument before any work, and
 the sampler's output is checked before it is diagnosed (see docs/bad_input.md).
 """
@@ -22,20 +25,21 @@ from ._metrics import fom_interval as fom_interval
 from ._metrics import metrics as metrics
 from ._metrics import tally as tally
 from ._metrics import wilson as wilson
-from ._run import _COMPILING as _COMPILING
 from ._run import Progress as Progress
 from ._run import Trials as Trials
-from ._run import _check_candidates as _check_candidates
-from ._run import _check_trials as _check_trials
-from ._run import _count as _count
-from ._run import _seed as _seed
 from ._run import chunks as chunks
 from ._run import diagnosed_chunks as diagnosed_chunks
 from ._run import run as run
 from ._run import trial_keys as trial_keys
+from ._series import SeriesTally as SeriesTally
+from ._series import SeriesTrials as SeriesTrials
+from ._series import run_series as run_series
+from ._series import series_metrics as series_metrics
 from ._sweep import sweep as sweep
 
 __all__ = [
+    "SeriesTally",
+    "SeriesTrials",
     "Tally",
     "Trials",
     "chunks",
@@ -44,6 +48,8 @@ __all__ = [
     "fom_interval",
     "metrics",
     "run",
+    "run_series",
+    "series_metrics",
     "sweep",
     "tally",
     "trial_keys",

@@ -8,8 +8,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from .._inputs import DEFAULT_PFA
-from ..engine import Diagnosis
+from ..diagnosis import DEFAULT_PFA, Diagnosis
 from ..model import CompiledModel
 
 
@@ -90,7 +89,7 @@ def false_alarms(
     with `rate`, its Wilson interval `lo`/`hi`, `requested`, and `consistent` (the
     requested P(FA) lies in the interval). A node whose values share a reading
     (`CompiledModel.lint`) shows up here as an excess."""
-    from ..engine import detect, resolve_mode
+    from ..diagnosis import detect, resolve_mode
 
     stats = detect(model, readings, pfa=pfa, mode=mode, params=params)
     reject, dof = np.asarray(stats.reject), np.asarray(stats.dof)

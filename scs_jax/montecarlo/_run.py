@@ -13,7 +13,9 @@ import jax
 import numpy as np
 
 from .. import notices
-from ..engine import Diagnosis, diagnose
+from .._validation import count as _count
+from .._validation import seed as _seed
+from ..diagnosis import Diagnosis, diagnose
 from ..model import CompiledModel
 from ..suspensions import candidate_masks
 from ._metrics import Tally, tally
@@ -54,27 +56,6 @@ class Progress:
         if self.enabled and self.done < self.total:
             self.stream.write(f"\r{self.desc} [{'':<30}] {self.done}/{self.total} {text}")
             self.stream.flush()
-
-
-_SEED_RANGE = (-(2**63), 2**63)  # what `jax.random.PRNGKey` accepts
-
-
-def _count(name: str, value: Any, minimum: int) -> int:
-    """`value` as an int >= `minimum` (Python or NumPy integer, not bool), else raise."""
-    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
-        raise TypeError(f"{name} must be an integer; got {value!r} ({type(value).__name__}).")
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}; got {value!r}.")
-    return int(value)
-
-
-def _seed(seed: Any) -> int:
-    lo, hi = _SEED_RANGE
-    if isinstance(seed, bool | np.bool_) or not isinstance(seed, int | np.integer):
-        raise TypeError(f"seed must be an integer; got {seed!r} ({type(seed).__name__}).")
-    if not lo <= seed < hi:
-        raise ValueError(f"seed must lie in [-2**63, 2**63); got {seed!r}.")
-    return int(seed)
 
 
 def _check_candidates(candidates: Any) -> None:

@@ -20,11 +20,11 @@ An alarm *onset* is a fault-free step that fires while the step before did not (
 Intervals are [lo, hi] at confidence `level`; with no data, values and intervals are NaN.
 """
 
-from ._metrics import _poisson as _poisson
-from ._metrics import _proportion as _proportion
 from ._metrics import correct_isolation as correct_isolation
 from ._metrics import false_alarm_rate as false_alarm_rate
 from ._metrics import missed_within as missed_within
+from ._metrics import poisson_interval as poisson_interval
+from ._metrics import proportion_interval as proportion_interval
 from ._metrics import time_to as time_to
 from ._rules import Consecutive as Consecutive
 from ._rules import MofN as MofN
@@ -47,6 +47,8 @@ __all__ = [
     "first_step",
     "missed_within",
     "nominal_steps",
+    "poisson_interval",
+    "proportion_interval",
     "rule",
     "time_to",
     "windowed",

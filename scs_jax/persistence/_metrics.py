@@ -20,7 +20,7 @@ def _level(level) -> float:
     return float(level)
 
 
-def _proportion(k: int, n: int, level: float) -> tuple[float, list[float]]:
+def proportion_interval(k: int, n: int, level: float) -> tuple[float, list[float]]:
     """k / n with its Clopper–Pearson interval; NaN when n = 0."""
     if n == 0:
         return math.nan, list(_NAN2)
@@ -28,7 +28,7 @@ def _proportion(k: int, n: int, level: float) -> tuple[float, list[float]]:
     return k / n, [float(ci.low), float(ci.high)]
 
 
-def _poisson(k: int, level: float) -> list[float]:
+def poisson_interval(k: int, level: float) -> list[float]:
     """Exact (Garwood) interval of a Poisson mean from a count k."""
     a = 1 - level
     lo = stats.chi2.ppf(a / 2, 2 * k) / 2 if k > 0 else 0.0
@@ -51,10 +51,10 @@ def false_alarm_rate(alarm, fault_free, dt_s: float = 1.0, level: float = 0.95) 
     level = _level(level)
     before = np.concatenate([np.zeros_like(al[:, :1]), al[:, :-1]], axis=1)
     n_steps, n_onsets = int(ok.sum()), int((al & ~before & ok).sum())
-    rate, rate_ci = _proportion(int((al & ok).sum()), n_steps, level)
+    rate, rate_ci = proportion_interval(int((al & ok).sum()), n_steps, level)
     hours = n_steps * dt_s / 3600
     per_hour = n_onsets / hours if hours else math.nan
-    hour_ci = [c / hours for c in _poisson(n_onsets, level)] if hours else list(_NAN2)
+    hour_ci = [c / hours for c in poisson_interval(n_onsets, level)] if hours else list(_NAN2)
     return {
         "rate_per_step": rate,
         "rate_per_step_ci": rate_ci,
@@ -136,7 +136,7 @@ def missed_within(alarm, onset, deadline: int, level: float = 0.95) -> dict:
     t = np.arange(al.shape[1])
     window = (t >= on[:, None]) & (t <= on[:, None] + deadline)
     missed = faulty & ~(al & window).any(axis=1)
-    p, ci = _proportion(int(missed.sum()), int(faulty.sum()), level)
+    p, ci = proportion_interval(int(missed.sum()), int(faulty.sum()), level)
     return {
         "p_missed": p,
         "p_missed_ci": ci,
@@ -164,9 +164,9 @@ def correct_isolation(suspects, truth, faulty, level: float = 0.95) -> dict:
     level = _level(level)
     sus, tru = sus[fau], tru[fau]
     n = int(fau.sum())
-    correct, correct_ci = _proportion(int((sus & tru).any(axis=1).sum()), n, level)
+    correct, correct_ci = proportion_interval(int((sus & tru).any(axis=1).sum()), n, level)
     exact_k = int((sus.any(axis=1) & ~(sus & ~tru).any(axis=1)).sum())
-    exact, exact_ci = _proportion(exact_k, n, level)
+    exact, exact_ci = proportion_interval(exact_k, n, level)
     return {
         "correct": correct,
         "correct_ci": correct_ci,

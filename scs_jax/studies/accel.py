@@ -31,7 +31,7 @@ import numpy as np
 from ..apps.spacecraft import faults as F
 from ..apps.spacecraft.model import spacecraft_model
 from ..apps.spacecraft.params import SpacecraftParams, force_directions, sensor_names
-from ..engine import detect, diagnose
+from ..diagnosis import detect, diagnose
 from ..model import CompiledModel
 from ..montecarlo import chunks, metrics, run
 from ..stats import expected_pmd, noncentrality

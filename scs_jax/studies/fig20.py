@@ -24,7 +24,7 @@ from ..apps.spacecraft import faults as F
 from ..apps.spacecraft.model import spacecraft_model
 from ..apps.spacecraft.params import SpacecraftParams
 from ..apps.spacecraft.scenarios import sampler
-from ..engine import diagnose
+from ..diagnosis import diagnose
 from ..montecarlo import run, trial_keys, wilson
 from ._common import cmd_params, fit, point_seed, sim_params
 from .report import write_report, wrote

@@ -37,8 +37,8 @@ import numpy as np
 from scipy import integrate, stats
 
 from ..apps.spacecraft.params import N_THRUSTERS
-from ..engine import NodeStats
 from ..model import CompiledModel
+from ..modes import NodeStats
 
 __all__ = ["nested_pair_pfa", "nominal_test_structure", "predicted_system_pfa"]
 

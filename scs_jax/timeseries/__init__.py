@@ -18,14 +18,15 @@ functions are pure JAX on [B, ...] arrays.
 
 The state depends on detection only (the unsuspended run), as in the thesis, so the
 kernel is: the whole trajectory's detection and state update as one `lax.scan`
-(one-pass mode: `scs_jax.flat.detect` inside it; compile time does not depend on T),
+(one-pass mode: the family detection kernel inside it; compile time does not depend on T),
 batched over trajectories in fixed blocks; then every detected (trajectory, step) is
 isolated in one flat batch by the mode's isolation, with the params of its step. Each
 step's diagnosis is exactly `diagnose` of that step's readings and params. Other modes
 (the global mode) run the same semantics as a loop over steps of their detection.
 
 Persistence (m-of-n windows) and the metrics of time are `scs_jax.persistence`:
-`SeriesDiagnosis.window("3-of-5")`.
+`SeriesDiagnosis.window("3-of-5")`. Monte Carlo over trajectories:
+`scs_jax.montecarlo.run_series`.
 """
 
 from ._diagnose import diagnose_series as diagnose_series

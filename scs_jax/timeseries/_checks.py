@@ -10,7 +10,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._inputs import _numbers, _validate_params
+from .._validation import numbers as _numbers
+from .._validation import validate_params as _validate_params
 from ._types import Carry, Step
 
 

@@ -12,9 +12,10 @@ import numpy as np
 from jax import Array
 
 from .. import notices
-from .._inputs import _check_inputs, _table
 from ..consistency import AbstractConsistencyTest
-from ..engine import isolate_rows, resolve_mode
+from ..diagnosis import check_inputs as _check_inputs
+from ..diagnosis import isolate_rows, resolve_mode
+from ..diagnosis import threshold_table_of as _table
 from ..model import CompiledModel
 from ..modes import AbstractMode, NodeStats, OnePass
 from ..suspensions import candidate_masks

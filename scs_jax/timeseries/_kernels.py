@@ -9,9 +9,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import flat
-from ..modes._family_calls import _cached, _kernel_args, _trial_index, block_size
-from ..program import detection_program, to_device
+from ..model import trial_index as _trial_index
+from ..modes.one_pass import KernelArgs, block_size, detect_kernel, detection_tables
 from ._checks import _merge
 from ._types import Step
 
@@ -40,7 +39,9 @@ def _scan_detect(
     def body(state, xs):
         z, u, t = xs
         p = _merge(fixed, params_fn(state))
-        out = flat.detect(prog, flat.Args(kinds, fields, sigma, z, p, index, test, table, n_nodes))
+        out = detect_kernel(
+            prog, KernelArgs(kinds, fields, sigma, z, p, index, test, table, n_nodes)
+        )
         rej, stat, dof, thr, est, var = (a.T for a in out)  # [B, n_nodes] each
         new = update_fn(state, Step(est, var, rej, z, u, t))
         kept = (rej, state) + ((stat, dof, thr, est, var) if keep_all else ())
@@ -56,8 +57,7 @@ def _scan_blocks(model, mode, readings, inputs, state, fixed, carry, shapes, tes
     """The one-pass scan over fixed blocks of trajectories (the last padded by repetition):
     one compile whatever the number of trajectories or steps."""
     dtype = readings.dtype
-    fams, kinds, fields, sigma = _kernel_args(model, dtype)
-    prog = _cached(model, ("detect",), lambda: to_device(detection_program(model, fams)))
+    fams, prog, kinds, fields, sigma = detection_tables(model, dtype)
     index = _trial_index(model, fams, _merge(fixed, shapes))
     n, steps = readings.shape[:2]
     # The scan carries [rows, block] values per step: the detection block size.

@@ -12,11 +12,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from .._validation import concrete as _concrete
+from .._validation import count as _count
+from .._validation import seed as _seed
 from ..consistency import AbstractConsistencyTest, ChiSquare
-from ..engine import detect, resolve_mode
+from ..diagnosis import detect, resolve_mode
 from ..model import CompiledModel
-from ..montecarlo import Trials, _count, _seed, chunks
-from ..stats import _concrete
+from ..montecarlo import Trials, chunks
 
 
 class TrialStats(eqx.Module):

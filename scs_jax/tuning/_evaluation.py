@@ -14,7 +14,7 @@ import numpy as np
 from jax import Array
 
 from ..consistency import AbstractConsistencyTest
-from ..engine import detect, diagnose
+from ..diagnosis import detect, diagnose
 from ..model import CompiledModel
 from ..montecarlo import Tally, Trials, fom_interval, metrics, tally
 from ..suspensions import candidate_masks

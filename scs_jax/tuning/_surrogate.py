@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from ..stats import _traced
+from .._validation import traced as _traced
 from ._data import TrialStats, _costs, _weights
 from ._thresholds import AbstractThresholds, PfaLogits
 

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ...stats import _traced
+from ..._validation import traced as _traced
 
 __all__ = [
     "AXES",

@@ -1,0 +1,387 @@
+"""The global mode: the whole model as one constraint system, one parity-space test.
+
+Unknowns are the node values x [n_nodes]. Rows are residuals that vanish on a
+consistent model:
+
+- each component's forward relation (target among its outputs): x_t − f(x_sources),
+  variance q (its process noise; a reverse relation restates the same constraint and
+  adds nothing);
+- each sensor: x_node − z, variance σ².
+
+Per trial the weighted least-squares estimate is found by Gauss–Newton on the
+`jax.jacfwd` linearization, and the thesis's parity test (Eqs. 2.3–2.8) is applied to
+the whole system: with V a basis of the left null space of the Jacobian J (the parity
+space, Vᵀ J = 0), the parity vector π = Vᵀ r has covariance C = Vᵀ diag(s) V, and
+
+    D = πᵀ C⁻¹ π ~ χ²(dof),   dof = rank(C) = rows − rank(J) for noisy rows.
+
+Exact rows (σ = 0 or q = 0) enter with zero variance, never as huge weights: they
+shape the parity space and carry no noise. Every reading enters once, so shared
+readings and loops are exact by construction.
+
+A suspension removes rows (a component's constraints, a sensor's reading, a group's
+members). All candidates come from one factorization per trial by the deletion
+formula: with Bw = V L⁻ᵀ (C = L Lᵀ) and u = L⁻¹ π, removing rows R leaves
+
+    D_R = ‖(I − P_R) u‖²,   dof_R = dof − rank(Bw[R]),
+
+P_R the projector on the row space of Bw[R] (k × dof, k small). Nodes left
+unobservable by a suspension need no special case. Linear models (J independent of
+x and of the call's per-trial parameters, decided from the jaxpr) factor V once per
+call on the host in float64, and each trial costs a Cholesky of the small C; other
+models, trials with missing readings, and exact-only redundancies (two exact sensors
+of one node) take the general per-trial path (an SVD of the scaled Jacobian).
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from ...consistency import ChiSquare
+from .._base import AbstractMode, Detection, NodeStats
+from .._blocks import blocks, padded_size
+from ._rows import System, _system, _varies, assembly, param_fields, system
+from ._solve import (
+    _MIN_GROUPS,
+    _apply,
+    _cached_basis,
+    _device,
+    _factor,
+    _general_kernel,
+    _linearize,
+    _reference,
+)
+
+__all__ = ["GlobalParity", "System", "system"]
+
+# --- the mode ---------------------------------------------------------------------
+
+
+def _removed_rows(sys: System, masks: np.ndarray) -> np.ndarray:
+    """[n_masks, k_max] rows each mask removes, padded with n_rows."""
+    rows = [np.flatnonzero(mask[sys.row_object]) for mask in masks]
+    k = max(1, max(len(r) for r in rows))
+    out = np.full((len(rows), k), sys.n_rows, dtype=np.int32)
+    for i, r in enumerate(rows):
+        out[i, : len(r)] = r
+    return out
+
+
+class GlobalParity(AbstractMode):
+    """The whole model as one least-squares constraint system and one χ² test.
+
+    iterations: Gauss–Newton steps for models whose rows are nonlinear (a linear model
+        needs one, and gets one). Suspensions are evaluated at the unsuspended
+        linearization (exact for linear models).
+    chunk: trials per kernel call (fixed shapes; compiled once per size).
+    solver: "auto" (default): for a Jacobian that does not change between trials
+        (linear models), one host factorization per call and every suspension by the
+        deletion formula (rank-k downdates); other trials per trial. "per_trial": every
+        trial its own factorization and every suspension its own solve (masks as row
+        weights): the general path, for cross-checks and timing.
+    relinearize: False (default): every suspension is solved at the unsuspended
+        linearization (first order on a nonlinear model; a fault's own second-order
+        residual stays in the suspended fit). True: each suspension runs its own
+        `iterations` Gauss–Newton steps from there (exact at any fault size; costs
+        `iterations` Jacobians per candidate and trial). Linear models: no difference.
+        `scs.isolability(mode="global")` uses True: at vanishing noise the first-order
+        residual of a fault would reject every suspension of a nonlinear model.
+    """
+
+    iterations: int = eqx.field(static=True, default=4)
+    chunk: int = eqx.field(static=True, default=4096)
+    solver: str = eqx.field(static=True, default="auto")
+    relinearize: bool = eqx.field(static=True, default=False)
+    name: ClassVar[str] = "global"
+
+    def __check_init__(self):
+        if not isinstance(self.iterations, int) or self.iterations < 1:
+            raise ValueError(
+                f"GlobalParity: iterations must be an int >= 1; got {self.iterations!r}."
+            )
+        if self.solver not in ("auto", "per_trial"):
+            raise ValueError(
+                f"GlobalParity: solver must be 'auto' or 'per_trial'; got {self.solver!r}."
+            )
+        if not isinstance(self.relinearize, bool):
+            raise ValueError(
+                f"GlobalParity: relinearize must be True or False; got {self.relinearize!r}."
+            )
+        if not isinstance(self.chunk, int) or self.chunk < 1:
+            raise ValueError(f"GlobalParity: chunk must be an int >= 1; got {self.chunk!r}.")
+
+    def test_names(self, model):
+        return ("model",)
+
+    def max_dof(self, model):
+        return _system(model).n_rows
+
+    def row_names(self, model):
+        return _system(model).row_names
+
+    def validate(self, model, test):
+        if not isinstance(test, ChiSquare):
+            raise ValueError(
+                f"mode='global' runs the chi-square test of the whole model; got {test!r}. "
+                "Fixed-threshold tests compare values at one node: use mode='one_pass'."
+            )
+        _system(model)
+
+    # The work: host checks and routing, then the kernels.
+
+    def _prepare(self, model, readings, params):
+        sys = _system(model)
+        dtype = readings.dtype
+        eps = float(jnp.finfo(dtype).eps)
+        finite = np.asarray(jnp.all(jnp.isfinite(readings), axis=1))
+        ref = int(np.argmax(finite)) if finite.any() else 0
+        p_ref = jax.tree.map(lambda a: a[ref], params)
+        fields = param_fields(params)
+        asm = assembly(model, dtype, fields)
+        x_ref, J, s = _reference(model, asm, readings[ref], p_ref)
+        J, s = np.asarray(J, np.float64), np.asarray(s, np.float64)
+        # J carries the rounding of the batch's dtype: rank decisions use its eps.
+        basis = _cached_basis(J, s, eps)
+        if basis.rank == sys.n_rows or basis.b0.shape[1] + basis.exact_only == 0:
+            names = [model.node_names[i] for i in np.flatnonzero(~basis.observable)]
+            raise ValueError(
+                f"mode='global': the model has no redundancy ({sys.n_rows} rows, rank "
+                f"{basis.rank}): no reading can be checked against another, so nothing can be "
+                "detected. "
+                + (f"Unobservable nodes: {names}. " if names else "")
+                + "Add sensors, or relations that tie the sensed nodes together."
+            )
+        linear = not _varies(model, fields, "jacobian")
+        fast = linear and basis.exact_only == 0 and self.solver == "auto"
+        return sys, basis, fast, finite, eps, fields, asm
+
+    def _run(self, model, readings, params, masks, table, place, carry=None):
+        """Detection arrays (masks None) or {"consistent": [B, n_masks]}, and the carry."""
+        prep = self._prepare(model, readings, params) if carry is None else carry.prep
+        sys, basis, fast, finite, eps, fields, asm = prep
+        if carry is not None:
+            finite = carry.fast
+        n = readings.shape[0]
+        rows = None if masks is None else jnp.asarray(_removed_rows(sys, masks))
+        out = {}
+        todo = np.arange(n)
+        lin = None
+        if fast:
+            idx = np.flatnonzero(finite)
+            ok, lin = self._fast(
+                model,
+                asm,
+                readings,
+                params,
+                idx,
+                basis,
+                rows,
+                table,
+                eps,
+                fields,
+                out,
+                carry,
+                place,
+            )
+            todo = np.concatenate([idx[~ok], np.flatnonzero(~finite)])
+        if todo.size:
+            # A linear model converges in one Gauss–Newton step.
+            its = self.iterations if not fast else 1
+            relin = self.iterations if self.relinearize and rows is not None else 0
+            self._blocks(
+                _general_kernel,
+                np.sort(todo),
+                (model, asm, its, relin, eps),
+                readings,
+                params,
+                rows,
+                table,
+                place,
+                out,
+                general=True,
+            )
+        routed = np.zeros(n, bool)
+        routed[np.setdiff1d(np.arange(n), todo)] = True
+        return out, _Carry(prep, routed, lin)
+
+    def _fast(
+        self, model, asm, readings, params, idx, basis, rows, table, eps, fields, out, carry, place
+    ):
+        """Complete trials of a model with a constant Jacobian: one factorization per
+        distinct variance vector (the host groups them over the whole call), a few
+        matrix products per trial. Returns which trials it could represent (the others
+        go to the general path) and their linearization (x0, r, s), reused by isolation."""
+        n = readings.shape[0]
+        dtype = readings.dtype
+        rho, gam, b0, pinv = (jnp.asarray(a, dtype) for a in basis[:4])
+        dof = basis.b0.shape[1]
+        varies = _varies(model, fields, "variance")
+        lin = (
+            np.zeros((n, model.n_nodes), dtype),
+            np.zeros((n, basis.rho.size), dtype),
+            np.zeros((n, basis.rho.size), dtype),
+        )
+        if idx.size == 0:
+            return np.ones(0, bool), lin
+        size = min(self.chunk, padded_size(idx.size))
+        parts = list(blocks(idx, size))
+        # Blocks are cut on the host (CPU arrays: no device gathers to dispatch).
+        host = jax.tree.map(np.asarray, (readings, params))
+        inputs, x0s, rs, ss = [], [], [], []
+        for _, take in parts:
+            z, p = place(jax.tree.map(lambda a, take=take: a[take], host))
+            inputs.append((z, p))
+            if carry is not None:
+                x0, r, s = (a[take] for a in carry.lin)
+            else:
+                x0, r, s = _linearize(model, asm, z, p)
+            x0s.append(x0)
+            rs.append(r)
+            ss.append(np.asarray(s))
+
+        def apply(f, inv, k, reweigh):
+            sl = inv[k * size : (k + 1) * size]
+            extra = (*inputs[k], jnp.asarray(basis.observable)) if reweigh else None
+            return _apply(
+                f,
+                sl,
+                (rho, gam, pinv),
+                dof,
+                rs[k],
+                jnp.asarray(ss[k]),
+                x0s[k],
+                table,
+                None if extra is None else (model, asm, *extra),
+            )
+
+        # Iteratively reweighted: variances that depend on x are re-evaluated at the
+        # estimate until they settle (the spacecraft's settle at once). Isolation starts
+        # from detection's settled variances.
+        settle = varies and carry is None
+        for _ in range(self.iterations if settle else 1):
+            groups, inv = _groups(np.concatenate(ss))
+            f = _device(_factor(basis.b0, basis.rho, groups, None if settle else rows, eps), dtype)
+            results = [apply(f, inv, k, settle) for k in range(len(parts))]
+            if not settle:
+                break
+            moved = False
+            for k, res in enumerate(results):
+                s_new = np.asarray(res.pop("reweighed"))
+                step = ~np.all(np.isclose(s_new, ss[k], rtol=1e-5, atol=0.0), axis=1)
+                if step.any():
+                    ss[k] = np.where(step[:, None], s_new, ss[k])
+                    moved = True
+            if not moved:
+                break
+        if settle and rows is not None:
+            groups, inv = _groups(np.concatenate(ss))
+            f = _device(_factor(basis.b0, basis.rho, groups, rows, eps), dtype)
+            results = [apply(f, inv, k, False) for k in range(len(parts))]
+        ok_all = np.asarray(f.ok)[np.asarray(inv)]
+        kept = []
+        for k, ((block, _), res) in enumerate(zip(parts, results, strict=True)):
+            ok = ok_all[k * size : k * size + block.size]
+            res = {key: np.array(v[: block.size]) for key, v in res.items()}
+            if "estimate" in res:
+                res["estimate"][:, ~basis.observable] = np.nan
+            _store(out, res, block, ok, n)
+            for a, v in zip(lin, (x0s[k], rs[k], ss[k]), strict=True):
+                a[block] = np.asarray(v)[: block.size]
+            kept.append(ok)
+        return np.concatenate(kept), lin
+
+    def _blocks(
+        self, kernel, idx, static, readings, params, rows, table, place, out, general=False
+    ):
+        ok_all = np.ones(idx.size, bool)
+        if idx.size == 0:
+            return ok_all
+        size = min(self.chunk if not general else min(self.chunk, 256), padded_size(idx.size))
+        pos = 0
+        for block, take in blocks(idx, size):
+            sub = place(jax.tree.map(lambda a, take=take: a[take], (readings, params)))
+            res = kernel(*static, *sub, rows, table)
+            res = jax.tree.map(lambda a, k=block.size: np.asarray(a)[:k], res)
+            ok = res.pop("ok")
+            ok_all[pos : pos + block.size] = ok
+            _store(out, res, block, ok, readings.shape[0])
+            pos += block.size
+        return ok_all
+
+    def detect(self, model, readings, params, test, table, place) -> Detection:
+        out, carry = self._run(model, readings, params, None, table, place)
+        nan = jnp.full((readings.shape[0], 1), jnp.nan, readings.dtype)
+        tests = NodeStats(
+            jnp.asarray(out["reject"])[:, None],
+            jnp.asarray(out["statistic"])[:, None],
+            jnp.asarray(out["dof"])[:, None],
+            jnp.asarray(out["threshold"])[:, None],
+            nan,
+            nan,
+        )
+        return Detection(tests, jnp.asarray(out["estimate"]), jnp.asarray(out["residual"]), carry)
+
+    def isolate(self, model, readings, params, masks, test, table, *, chunk, place, carry=None):
+        # chunk is a static field: a new mode object, not tree_at (which sets leaves)
+        mode = self
+        if chunk is not None:
+            mode = GlobalParity(self.iterations, int(chunk), self.solver, self.relinearize)
+        out, _ = mode._run(model, readings, params, masks, table, place, carry)
+        return out["consistent"]
+
+    def statistics(self, model, readings, masks, *, params=None):
+        """(D, dof), [batch, n_masks] each: the whole model's statistic under each
+        suspension mask [n_masks, n_objects] (where `isolate` compares them with the
+        thresholds). Readings [batch, n_sensors]."""
+        from ..._validation import validate_params as _validate_params
+
+        readings = jnp.asarray(readings)
+        p = _validate_params(model, params, readings.shape[0])
+        table = jnp.zeros((1, 1), readings.dtype)
+        out, _ = self._run(model, readings, p, np.asarray(masks, bool), table, lambda t: t)
+        return out["masked"], out["masked_dof"]
+
+
+class _Carry(NamedTuple):
+    """What isolation reuses from detection: the host factorization, which trials the
+    fast path took, and their settled linearization (x0, r, s), by trial."""
+
+    prep: tuple
+    fast: np.ndarray
+    lin: tuple | None
+
+    def take(self, rows: np.ndarray) -> _Carry:
+        lin = None if self.lin is None else tuple(a[rows] for a in self.lin)
+        return _Carry(self.prep, self.fast[rows], lin)
+
+
+def _store(out: dict, res: dict, block: np.ndarray, ok: np.ndarray, n: int) -> None:
+    for key, val in res.items():
+        if key not in out:
+            out[key] = np.zeros((n, *val.shape[1:]), val.dtype)
+        out[key][block[ok]] = val[ok]
+
+
+def _groups(s: np.ndarray) -> tuple[Array, Array]:
+    """Distinct rows of s [B, M] (padded to a power of two by repetition, so a new count
+    rarely recompiles) and each trial's row index. Only the columns that vary are
+    compared, each row as one opaque value (np.unique over rows, axis=0, is 100x
+    slower here)."""
+    s = np.ascontiguousarray(s)
+    varying = ~np.all(s == s[:1], axis=0)
+    if not varying.any():
+        return jnp.asarray(np.repeat(s[:1], _MIN_GROUPS, axis=0)), jnp.zeros(s.shape[:1], jnp.int32)
+    v = np.ascontiguousarray(s[:, varying])
+    keys = v.view(np.dtype((np.void, v.dtype.itemsize * v.shape[1]))).ravel()
+    _, first, inv = np.unique(keys, return_index=True, return_inverse=True)
+    groups = s[first]
+    inv = inv.reshape(-1).astype(np.int32)
+    g = max(_MIN_GROUPS, padded_size(len(groups)))
+    groups = np.concatenate([groups, np.repeat(groups[-1:], g - len(groups), axis=0)])
+    return jnp.asarray(groups), jnp.asarray(inv)

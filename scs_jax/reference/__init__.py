@@ -1,0 +1,12 @@
+"""Plain per-trial NumPy implementations of both modes: the test oracles and the speed
+baselines. They share no code with the kernels (no JAX transformation, one trial and one
+suspension at a time), so an agreement between the two is evidence.
+
+- `scs_jax.reference.one_pass`: the one-pass semantics (DESIGN.md, "Semantics"), node by
+  node: every value, its origin, each node's test.
+- `scs_jax.reference.global_`: the global mode, the whole model's weighted least squares
+  by Gauss–Newton and its χ² test, one suspension at a time.
+"""
+
+from . import global_ as global_
+from . import one_pass as one_pass
