@@ -23,9 +23,18 @@ MOVED: dict[str, tuple[str, ...]] = {
     "scs_jax.model_edit": ("scs_jax.model",),
     "scs_jax.reference_global": ("scs_jax.reference.global_",),
     "scs_jax.sharding": ("scs_jax.diagnosis",),
-    "scs_jax.kernel_call": ("scs_jax.runtime",),
+    "scs_jax.kernel_call": ("scs_jax.runtime", "scs_jax.modes.one_pass._kernel_call"),
     "scs_jax.demo": ("scs_jax.apps.spacecraft.demo",),
-    "scs_jax.messages": ("scs_jax.modes.one_pass",),
+    "scs_jax.messages": (
+        "scs_jax.modes.one_pass",
+        "scs_jax.model",
+        "scs_jax.modes.one_pass._messages",
+    ),
+    "scs_jax.families": ("scs_jax.model",),
+    "scs_jax.flat": ("scs_jax.modes.one_pass._kernels",),
+    "scs_jax.program": ("scs_jax.modes.one_pass._program",),
+    "scs_jax.planned": ("scs_jax.modes.one_pass._planned",),
+    "scs_jax.lanes": ("scs_jax.modes.one_pass._lanes",),
 }
 
 
@@ -61,9 +70,13 @@ class _Moved(types.ModuleType):
     def _warn(self, name: str, new: str) -> None:
         if name not in self._warned:
             self._warned.add(name)
+            where = (
+                f"{name} is internal now ({new})"
+                if any(part.startswith("_") for part in new.split("."))
+                else f"import {name} from {new} instead"
+            )
             warnings.warn(
-                f"{self.__name__} is deprecated: import {name} from {new} instead "
-                "(the old path goes in the next release).",
+                f"{self.__name__} is deprecated: {where} (the old path goes in the next release).",
                 DeprecationWarning,
                 stacklevel=_caller_level(),
             )
@@ -76,6 +89,8 @@ class _Moved(types.ModuleType):
         return getattr(module, name)
 
     def __setattr__(self, name: str, value) -> None:
+        if name.startswith("__"):  # the module's own (e.g. `__warningregistry__`)
+            return super().__setattr__(name, value)
         new, module = self._home(name)
         self._warn(name, new)
         setattr(module, name, value)

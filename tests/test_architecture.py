@@ -5,6 +5,7 @@ work, with a DeprecationWarning that names the new one."""
 
 import ast
 import importlib
+import re
 import subprocess
 import sys
 import warnings
@@ -66,6 +67,7 @@ def private_uses(path: Path, library: bool) -> list[str]:
     of another package. Outside the library (tests, benchmarks) the one private module
     allowed is `scs_jax._testing`."""
     me = _name(path) if library else ""
+    label = path.relative_to(ROOT) if path.is_relative_to(ROOT) else path.name
     tree = ast.parse(path.read_text())
     found, modules = [], {}
 
@@ -82,12 +84,12 @@ def private_uses(path: Path, library: bool) -> list[str]:
         full = f"{module}.{name}"
         if full in MODULES:
             if not module_ok(full):
-                found.append(f"{path.relative_to(ROOT)}:{line}: module {full}")
+                found.append(f"{label}:{line}: module {full}")
             return full
         if not module_ok(module):
-            found.append(f"{path.relative_to(ROOT)}:{line}: {name} from module {module}")
+            found.append(f"{label}:{line}: {name} from module {module}")
         elif not name_ok(module, name):
-            found.append(f"{path.relative_to(ROOT)}:{line}: private name {full}")
+            found.append(f"{label}:{line}: private name {full}")
         return None
 
     for node in ast.walk(tree):
@@ -101,7 +103,7 @@ def private_uses(path: Path, library: bool) -> list[str]:
             for a in node.names:
                 if a.name.startswith("scs_jax"):
                     if not module_ok(a.name):
-                        found.append(f"{path.relative_to(ROOT)}:{node.lineno}: module {a.name}")
+                        found.append(f"{label}:{node.lineno}: module {a.name}")
                     modules[a.asname or "scs_jax"] = a.name if a.asname else "scs_jax"
     for node in ast.walk(tree):
         if (
@@ -143,12 +145,7 @@ def test_the_checker_sees_a_private_import(tmp_path):
         "st._broadcast\n"
         "from scs_jax._testing import one_pass\n"
     )
-    moved = ROOT / "tests" / "_architecture_probe.py"
-    moved.write_text(bad.read_text())
-    try:
-        found = private_uses(moved, library=False)
-    finally:
-        moved.unlink()
+    found = private_uses(bad, library=False)
     assert len(found) == 4, found
 
 
@@ -173,12 +170,17 @@ def test_few_top_level_modules_and_none_long():
         ("scs_jax.sharding", "shard_trials", "scs_jax.diagnosis"),
         ("scs_jax.kernel_call", "in_threads", "scs_jax.runtime"),
         ("scs_jax.demo", "demo", "scs_jax.apps.spacecraft.demo"),
+        ("scs_jax.families", "families", "scs_jax.model"),
+        ("scs_jax.messages", "relation_output", "scs_jax.modes.one_pass"),
+        ("scs_jax.planned", "best_schedule", "scs_jax.modes.one_pass._planned"),
+        ("scs_jax.kernel_call", "CPU_OPTIONS", "scs_jax.modes.one_pass._kernel_call"),
     ],
 )
 def test_old_module_paths_work_and_warn(old, name, new):
     module = importlib.import_module(old)
     module._warned.discard(name)
-    with pytest.warns(DeprecationWarning, match=f"import {name} from {new} instead") as got:
+    said = f"{name} is internal now ({new})" if "._" in new else f"import {name} from {new} "
+    with pytest.warns(DeprecationWarning, match=re.escape(said)) as got:
         value = getattr(module, name)
     assert value is getattr(importlib.import_module(new), name)
     assert got[0].filename == __file__  # the user's line, not the import machinery
@@ -195,6 +197,13 @@ def test_an_old_path_by_import_statement_and_attribute():
     assert callable(scs_jax.isolability) and callable(scs_jax.explain)  # still the functions
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         scs_jax.nope  # noqa: B018
+
+
+def test_the_one_pass_oracle_names_at_the_old_reference_path():
+    from scs_jax import reference
+
+    with pytest.warns(DeprecationWarning, match="from scs_jax.reference.one_pass"):
+        assert reference.diagnose is reference.one_pass.diagnose
 
 
 def test_setting_through_an_old_path_reaches_the_new_module(monkeypatch):
