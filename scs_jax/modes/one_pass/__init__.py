@@ -14,9 +14,8 @@
 Outside this package the mode is `OnePass`; `propagate`, `check`, `Values` and
 `with_params` are its semantics for one trial (the tests' and `explain`'s view), and
 `relation_output` the message one relation sends its target (mean, and variance by
-`jax.jacfwd`);
-`detect_kernel`, `KernelArgs`, `detection_tables` and `block_size` are the family
-detection kernel that the time axis scans over steps (`scs_jax.timeseries`).
+`jax.jacfwd`); `detect_kernel`, `KernelArgs`, `detection_tables` and `block_size` are the
+family detection kernel that the time axis scans over steps (`scs_jax.timeseries`).
 """
 
 from ._family_calls import block_size as block_size
