@@ -1,4 +1,4 @@
-"""The package's layout holds (docs/architecture.md): the import layers (import-linter,
+"""The package's layout holds (docs/architecture.rst): the import layers (import-linter,
 the contracts in pyproject.toml), no private module or name used across packages, at
 most 12 modules at the top level, none over 400 lines; and the old module paths still
 work, with a DeprecationWarning that names the new one."""
@@ -121,6 +121,27 @@ def test_import_layers_hold():
     out = subprocess.run([str(lint)], cwd=ROOT, capture_output=True, text=True)
     assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-2000:]
     assert "0 broken" in out.stdout
+
+
+def test_no_import_circle_between_modules():
+    # import-linter's layers rule out circles between packages; this one looks inside
+    # them too (module to module, lazy imports included, annotations-only imports not).
+    import grimp
+    graph = grimp.build_graph("scs_jax", exclude_type_checking_imports=True)
+    edges = {m: graph.find_modules_directly_imported_by(m) for m in graph.modules}
+    circles = []
+    for start in sorted(edges):
+        # a module on a circle reaches itself
+        seen, todo = set(), list(edges[start])
+        while todo:
+            m = todo.pop()
+            if m == start:
+                circles.append(start)
+                break
+            if m not in seen:
+                seen.add(m)
+                todo.extend(edges[m])
+    assert not circles, circles
 
 
 def test_no_private_module_or_name_is_used_across_packages():

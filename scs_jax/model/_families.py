@@ -24,15 +24,17 @@ import dataclasses
 import functools
 import hashlib
 from collections.abc import Mapping
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from ._compiled import CompiledModel
 from ._fields import with_fields
+
+if TYPE_CHECKING:  # the built model calls `families` (its summary): no import back
+    from ._compiled import CompiledModel
 
 __all__ = ["Families", "Kind", "cheap_key", "families", "trial_index"]
 
