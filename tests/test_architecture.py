@@ -1,7 +1,7 @@
 """The package's layout holds (docs/architecture.rst): the import layers (import-linter,
-the contracts in pyproject.toml), no private module or name used across packages, at
-most 12 modules at the top level, none over 400 lines; and the old module paths still
-work, with a DeprecationWarning that names the new one."""
+the contracts in pyproject.toml), no import circle, no private module or name used
+across packages, at most 12 modules at the top level, none over 400 lines; and the old
+module paths still work, with a DeprecationWarning that names the new one."""
 
 import ast
 import importlib
