@@ -196,7 +196,7 @@ def _changes(args, head: int, pfa: float, log) -> list:
     # Issue 11, fifth pass: blocks of trials dispatched from one thread per CPU core
     # (`scs_jax.runtime.THREADS`: None) vs from this thread alone (1). Warm calls,
     # alternated, best of 2 * repeat each.
-    from scs_jax import runtime as kernel_call
+    from scs_jax import runtime
 
     for cands in ("singles", "pairs"):
         best = {1: np.inf, None: np.inf}
@@ -204,15 +204,15 @@ def _changes(args, head: int, pfa: float, log) -> list:
         try:
             for _ in range(2 * args.repeat):
                 for threads in best:
-                    kernel_call.THREADS = threads
+                    runtime.THREADS = threads
                     t0 = time.perf_counter()
                     jax.block_until_ready(diagnose(model, r32, pfa=pfa, candidates=cands).suspects)
                     best[threads] = min(best[threads], time.perf_counter() - t0)
         finally:
-            kernel_call.THREADS = None
+            runtime.THREADS = None
         changes.append(
             _change(
-                f"blocks dispatched from {kernel_call.threads()} threads ({cands}, warm)",
+                f"blocks dispatched from {runtime.threads()} threads ({cands}, warm)",
                 "one thread",
                 (None, best[1]),
                 "one per core",
