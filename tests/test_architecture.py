@@ -127,6 +127,7 @@ def test_no_import_circle_between_modules():
     # import-linter's layers rule out circles between packages; this one looks inside
     # them too (module to module, lazy imports included, annotations-only imports not).
     import grimp
+
     graph = grimp.build_graph("scs_jax", exclude_type_checking_imports=True)
     edges = {m: graph.find_modules_directly_imported_by(m) for m in graph.modules}
     circles = []

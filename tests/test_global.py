@@ -60,7 +60,7 @@ def test_random_linear_models_match_the_reference():
         compared += 1
         if compared == wanted:
             break
-    assert compared == wanted
+    assert compared == (wanted or 2)
 
 
 def test_spacecraft_matches_the_reference():
@@ -237,6 +237,19 @@ def test_bad_options_are_named(kwargs, match):
         scs.diagnose(_chain(), np.ones((2, 4)), **kwargs)
 
 
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"solver": "resolve"}, "solver must be 'auto' or 'per_trial'"),
+        ({"deletion": 1}, "deletion must be True or False"),
+        ({"iterations": 0}, "iterations must be an int >= 1"),
+    ],
+)
+def test_bad_mode_fields_are_named(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        GlobalParity(**kwargs)
+
+
 def test_spacecraft_noise_free_faults_reach_the_linear_limit():
     """Every single fault of the spacecraft at vanishing noise (Fig. 16 and Fig. 17
     models): the global mode's suspects equal the linear-algebraic limit, case by case
@@ -352,3 +365,39 @@ def test_global_mode_takes_a_chunk():
     b = scs.diagnose(m, z, mode="global")
     np.testing.assert_array_equal(np.asarray(a.suspects), np.asarray(b.suspects))
     assert int(a.detected.sum()) >= 5
+
+
+def test_deletion_formula_equals_resolving_every_suspension():
+    """Off the shared path (nonlinear relations, loops, exact sensors, missing readings),
+    each trial is factored once and every suspension follows by the deletion formula
+    (`solver="per_trial"`); it equals re-solving each suspension at the same
+    linearization (`deletion=False`): dof exactly, D to rounding, on every single and
+    pair suspension of random models with missing readings: by default a nonlinear loop
+    and a nonlinear model with exact sensors; SCS_DELETION=N for the first N."""
+    wanted = int(os.environ.get("SCS_DELETION", "0"))
+    compared = 0
+    for t in range(40) if wanted else (2, 4):
+        case = random_case(t, batch=8)
+        model = case.declared.build()
+        if not np.isnan(case.readings).any():
+            continue
+        _, masks = candidate_masks(model, "pairs")
+        try:
+            got = GlobalParity(solver="per_trial").statistics(
+                model, case.readings, masks, params=case.params
+            )
+        except ValueError as e:
+            assert "no redundancy" in str(e)
+            continue
+        want = GlobalParity(solver="per_trial", deletion=False).statistics(
+            model, case.readings, masks, params=case.params
+        )
+        (d, dof), (d_ref, dof_ref) = (tuple(map(np.asarray, x)) for x in (got, want))
+        np.testing.assert_array_equal(dof, dof_ref)
+        np.testing.assert_array_equal(np.isinf(d), np.isinf(d_ref))
+        finite = np.isfinite(d_ref)
+        np.testing.assert_allclose(d[finite], d_ref[finite], rtol=1e-7, atol=1e-9)
+        compared += 1
+        if compared == wanted:
+            break
+    assert compared == (wanted or 2)

@@ -82,9 +82,15 @@ class GlobalParity(AbstractMode):
     chunk: trials per kernel call (fixed shapes; compiled once per size).
     solver: "auto" (default): for a Jacobian that does not change between trials
         (linear models), one host factorization per call and every suspension by the
-        deletion formula (rank-k downdates); other trials per trial. "per_trial": every
-        trial its own factorization and every suspension its own solve (masks as row
-        weights): the general path, for cross-checks and timing.
+        deletion formula (rank-k downdates); other trials (nonlinear relations, missing
+        readings) per trial. "per_trial": every trial its own factorization (the
+        general path, for cross-checks and timing).
+    deletion: True (default): a trial factored on its own gets every suspension by the
+        deletion formula from that factorization (a k-row suspension costs an SVD of k
+        rows, not a solve of the whole system). False: every suspension its own solve
+        (masks as row weights), the reference the formula is checked against. Trials
+        with an exact-only redundancy (two exact readings of one node) are always
+        solved per suspension: the formula does not see those directions.
     relinearize: False (default): every suspension is solved at the unsuspended
         linearization (first order on a nonlinear model; a fault's own second-order
         residual stays in the suspended fit). True: each suspension runs its own
@@ -98,6 +104,7 @@ class GlobalParity(AbstractMode):
     chunk: int = eqx.field(static=True, default=4096)
     solver: str = eqx.field(static=True, default="auto")
     relinearize: bool = eqx.field(static=True, default=False)
+    deletion: bool = eqx.field(static=True, default=True)
     name: ClassVar[str] = "global"
 
     def __check_init__(self):
@@ -108,6 +115,10 @@ class GlobalParity(AbstractMode):
         if self.solver not in ("auto", "per_trial"):
             raise ValueError(
                 f"GlobalParity: solver must be 'auto' or 'per_trial'; got {self.solver!r}."
+            )
+        if not isinstance(self.deletion, bool):
+            raise ValueError(
+                f"GlobalParity: deletion must be True or False; got {self.deletion!r}."
             )
         if not isinstance(self.relinearize, bool):
             raise ValueError(
@@ -194,18 +205,13 @@ class GlobalParity(AbstractMode):
             # A linear model converges in one Gauss–Newton step.
             its = self.iterations if not fast else 1
             relin = self.iterations if self.relinearize and rows is not None else 0
-            self._blocks(
-                _general_kernel,
-                np.sort(todo),
-                (model, asm, its, relin, eps),
-                readings,
-                params,
-                rows,
-                table,
-                place,
-                out,
-                general=True,
-            )
+            deletion = rows is not None and relin == 0 and self.deletion
+            todo = np.sort(todo)
+            static = (model, asm, its, relin, eps)
+            args = (readings, params, rows, table, place, out)
+            ok = self._blocks(_general_kernel, todo, (*static, deletion), *args, general=True)
+            if not ok.all():  # exact-only redundancies: each suspension re-solved
+                self._blocks(_general_kernel, todo[~ok], (*static, False), *args, general=True)
         routed = np.zeros(n, bool)
         routed[np.setdiff1d(np.arange(n), todo)] = True
         return out, _Carry(prep, routed, lin)
@@ -331,7 +337,9 @@ class GlobalParity(AbstractMode):
         # chunk is a static field: a new mode object, not tree_at (which sets leaves)
         mode = self
         if chunk is not None:
-            mode = GlobalParity(self.iterations, int(chunk), self.solver, self.relinearize)
+            mode = GlobalParity(
+                self.iterations, int(chunk), self.solver, self.relinearize, self.deletion
+            )
         out, _ = mode._run(model, readings, params, masks, table, place, carry)
         return out["consistent"]
 

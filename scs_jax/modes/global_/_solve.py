@@ -27,6 +27,7 @@ class _Fit(NamedTuple):
     conflict: Array  # exact rows contradict each other (D = inf)
     x: Array  # [N] estimate
     residual: Array  # [M] normalized residuals
+    exact_only: Array  # parity directions without noise (the deletion formula needs 0)
 
 
 def _stats(fit: _Fit, table: Array):
@@ -99,14 +100,39 @@ def _fit_general(J, r, s, mag, x, eps) -> _Fit:
     resid = jnp.where(
         noisy & (leverage > tol), omega / jnp.sqrt(jnp.where(leverage > tol, leverage, 1.0)), 0.0
     )
-    return _Fit(u, bw, jnp.sum(pos).astype(jnp.int32), conflict, x_hat, resid)
+    dof = jnp.sum(pos).astype(jnp.int32)
+    # Parity directions of the valid rows (a missing reading's row is a trivial one, in
+    # no noisy direction and in none of D) less the noisy ones: those only exact rows see.
+    exact_only = jnp.sum(valid).astype(jnp.int32) - jnp.sum(in_range).astype(jnp.int32) - dof
+    return _Fit(u, bw, dof, conflict, x_hat, resid, exact_only)
 
 
-def _general(model, asm, sys, z, params, iterations, eps, rows, relinearize=0):
-    """Gauss–Newton to the unsuspended fit; under each mask of `rows` [n_masks, k] the
-    fit again at that linearization with the mask's rows removed (masks as row weights:
-    exact whatever the exact rows, missing readings and exact-only redundancies), after
-    `relinearize` Gauss–Newton steps of its own from the unsuspended fit (0: none)."""
+def _deleted(fit: _Fit, rows: Array, eps) -> tuple[Array, Array]:
+    """(D, dof) [n_masks] under each mask of `rows` [n_masks, k] (padded with M) by the
+    deletion formula, from one trial's fit: D_R = D − ‖P_R u‖², P_R the projector on the
+    row space of Bw[R] (k × M, an SVD of k rows), dof_R = dof − rank(Bw[R]), as the shared
+    path does for all trials at once. Exact (at the fit's linearization) where the fit has
+    no exact-only parity direction (`fit.exact_only` = 0)."""
+    bw = jnp.concatenate([fit.bw, jnp.zeros((1, fit.bw.shape[1]), fit.bw.dtype)])
+    tol = 1e3 * eps * jnp.sqrt(jnp.max(jnp.sum(fit.bw**2, axis=1)))
+    d = jnp.where(fit.conflict, jnp.inf, fit.u @ fit.u)
+
+    def one(removed):
+        _, sv, vt = jnp.linalg.svd(bw[removed], full_matrices=False)
+        keep = sv > tol
+        proj = (vt * keep[:, None].astype(vt.dtype)) @ fit.u
+        return jnp.maximum(d - proj @ proj, 0.0), fit.dof - jnp.sum(keep).astype(jnp.int32)
+
+    return jax.vmap(one)(rows)
+
+
+def _general(model, asm, sys, z, params, iterations, eps, rows, relinearize=0, deletion=False):
+    """Gauss–Newton to the unsuspended fit; under each mask of `rows` [n_masks, k]:
+    `deletion`, the deletion formula from that fit (`_deleted`: no factorization per
+    mask); otherwise the fit again at that linearization with the mask's rows removed
+    (masks as row weights: exact whatever the exact rows, missing readings and
+    exact-only redundancies), after `relinearize` Gauss–Newton steps of its own from the
+    unsuspended fit (0: none)."""
     m = _trial_system(asm, model.sensor_sigma, params)
     x = _initial(m, sys, z)
     for step in range(iterations + 1):
@@ -117,6 +143,8 @@ def _general(model, asm, sys, z, params, iterations, eps, rows, relinearize=0):
             x = jnp.where(jnp.isfinite(fit.x), fit.x, x)
     if rows is None:
         return fit, None
+    if deletion:
+        return fit, _deleted(fit, rows, eps)
 
     def under(removed):
         off = jnp.zeros((r.shape[0] + 1,), bool).at[removed].set(True)[:-1]
@@ -317,11 +345,19 @@ def _linearize(model, asm, readings, params):
     return jax.vmap(trial)(readings, params)
 
 
-def _outputs(fit: _Fit, masked: _Fit | None, table):
+def _outputs(fit: _Fit, masked, table):
+    """Detection arrays, or consistency under each mask; `masked` is a `_Fit` per mask
+    (re-solved) or their (D, dof) by the deletion formula, whose trials are "ok" only
+    without exact-only parity directions (the others are re-solved)."""
     ok = jnp.ones((), bool)
-    if masked is not None:
+    if isinstance(masked, _Fit):
         rej, d, dof, _ = jax.vmap(lambda f: _stats(f, table))(masked)
         return {"consistent": ~rej, "masked": d, "masked_dof": dof, "ok": ok}
+    if masked is not None:
+        d, dof = masked
+        thr = table[jnp.clip(dof - 1, 0, table.shape[0] - 1), 0]
+        reject = (dof >= 1) & ~(d <= thr)
+        return {"consistent": ~reject, "masked": d, "masked_dof": dof, "ok": fit.exact_only == 0}
     reject, d, dof, thr = _stats(fit, table)
     return {
         "reject": reject,
@@ -335,12 +371,14 @@ def _outputs(fit: _Fit, masked: _Fit | None, table):
 
 
 @eqx.filter_jit
-def _general_kernel(model, asm, iterations, relinearize, eps, readings, params, rows, table):
+def _general_kernel(
+    model, asm, iterations, relinearize, eps, deletion, readings, params, rows, table
+):
     model, params = cast(model, readings.dtype), cast(params, readings.dtype)
     sys = _system(model)
 
     def trial(z, p):
-        fits = _general(model, asm, sys, z, p, iterations, eps, rows, relinearize)
+        fits = _general(model, asm, sys, z, p, iterations, eps, rows, relinearize, deletion)
         return _outputs(*fits, table)
 
     return jax.vmap(trial)(readings, params)

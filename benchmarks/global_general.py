@@ -1,0 +1,104 @@
+"""The global mode off its shared path: trials with a missing reading, in one run.
+
+    .venv/bin/python benchmarks/global_general.py [--trials 2048] [--out FILE]
+
+The spacecraft in the global mode, `--trials` faulty float32 trials (as
+benchmarks/throughput.py makes them: accelerometer bias, thruster stuck off, GPS group
+bias, command bias), every single suspension and group, with 0 %, 10 % and 50 % of the
+trials missing one reading (NaN, at a random sensor). Trials with a missing reading
+leave the shared factorization: each is factored on its own, and every suspension
+follows by the deletion formula (the default); `deletion=False` re-solves every
+suspension instead (the way the general path ran before the deletion formula), for
+comparison in the same run. Each case runs in a fresh process with the persistent
+compilation cache off: first call (compile included) and the best of `--repeat` warm
+calls, diagnoses per second, peak RSS. Prints JSON (one object, a row per case).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+from pathlib import Path
+
+_CASE = r"""
+import json, resource, sys, time
+import jax
+jax.config.update("jax_enable_compilation_cache", False)
+import numpy as np
+sys.path.insert(0, {here!r})
+import scs_jax as scs
+from scs_jax import GlobalParity
+from scs_jax.apps.spacecraft.model import spacecraft_model
+from throughput import _faulty_readings
+
+p, r = _faulty_readings({trials}, np.float32)
+r = np.array(r)
+rng = np.random.default_rng(0)
+miss = rng.random(r.shape[0]) < {missing}
+r[miss, rng.integers(0, r.shape[1], int(miss.sum()))] = np.nan
+model = spacecraft_model(p)
+mode = GlobalParity(deletion={deletion})
+
+def call():
+    out = scs.diagnose(model, r, pfa=0.001, mode=mode)
+    jax.block_until_ready(out.suspects)
+    return out
+
+t0 = time.perf_counter()
+out = call()
+first = time.perf_counter() - t0
+best = float("inf")
+for _ in range({repeat}):
+    t0 = time.perf_counter()
+    call()
+    best = min(best, time.perf_counter() - t0)
+print(json.dumps({{
+    "missing": {missing}, "deletion": {deletion}, "trials": r.shape[0],
+    "trials_missing": int(miss.sum()), "detected": int(np.asarray(out.detected).sum()),
+    "isolated": int(np.asarray(out.isolated).sum()),
+    "first_call_s": round(first, 3), "warm_s": round(best, 5),
+    "diagnoses_per_s": round(r.shape[0] / best, 1),
+    "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+}}))
+"""
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--trials", type=int, default=2048)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--out", default=None, help="write the JSON here too")
+    args = ap.parse_args(argv)
+    here = str(Path(__file__).resolve().parent)
+    cases = [(0.0, True), (0.1, True), (0.5, True), (0.1, False)]
+    rows = []
+    for missing, deletion in cases:
+        code = _CASE.format(
+            here=here, trials=args.trials, missing=missing, deletion=deletion, repeat=args.repeat
+        )
+        done = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, check=True
+        )
+        rows.append(json.loads(done.stdout.strip().splitlines()[-1]))
+        print(json.dumps(rows[-1]), file=sys.stderr)
+    base = rows[0]["diagnoses_per_s"]
+    for row in rows:
+        row["rate_vs_complete"] = round(row["diagnoses_per_s"] / base, 3)
+    result = {
+        "command": "benchmarks/global_general.py " + " ".join(argv or sys.argv[1:]),
+        "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}",
+        "cases": rows,
+    }
+    text = json.dumps(result, indent=1)
+    print(text)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text + "\n")
+    return result
+
+
+if __name__ == "__main__":
+    main()
