@@ -184,7 +184,9 @@ class GlobalParity(AbstractMode):
         todo = np.arange(n)
         lin = None
         if fast:
-            idx = np.flatnonzero(finite)
+            # Every trial, missing readings included (rows without weight); the ones it
+            # cannot represent go to the general path.
+            idx = np.flatnonzero(finite) if carry is not None else np.arange(n)
             ok, lin = self._fast(
                 model,
                 asm,
@@ -200,10 +202,11 @@ class GlobalParity(AbstractMode):
                 carry,
                 place,
             )
-            todo = np.concatenate([idx[~ok], np.flatnonzero(~finite)])
+            todo = np.concatenate([idx[~ok], np.setdiff1d(np.arange(n), idx)])
         if todo.size:
-            # A linear model converges in one Gauss–Newton step.
-            its = self.iterations if not fast else 1
+            # A linear model converges in one Gauss–Newton step, unless its variances
+            # depend on x: then they settle over the iterations, as on the fast path.
+            its = 1 if fast and not _varies(model, fields, "variance") else self.iterations
             relin = self.iterations if self.relinearize and rows is not None else 0
             deletion = rows is not None and relin == 0 and self.deletion
             todo = np.sort(todo)
@@ -226,7 +229,6 @@ class GlobalParity(AbstractMode):
         n = readings.shape[0]
         dtype = readings.dtype
         rho, gam, b0, pinv = (jnp.asarray(a, dtype) for a in basis[:4])
-        dof = basis.b0.shape[1]
         varies = _varies(model, fields, "variance")
         lin = (
             np.zeros((n, model.n_nodes), dtype),
@@ -239,7 +241,7 @@ class GlobalParity(AbstractMode):
         parts = list(blocks(idx, size))
         # Blocks are cut on the host (CPU arrays: no device gathers to dispatch).
         host = jax.tree.map(np.asarray, (readings, params))
-        inputs, x0s, rs, ss = [], [], [], []
+        inputs, x0s, rs, ss, gone = [], [], [], [], []
         for _, take in parts:
             z, p = place(jax.tree.map(lambda a, take=take: a[take], host))
             inputs.append((z, p))
@@ -247,9 +249,17 @@ class GlobalParity(AbstractMode):
                 x0, r, s = (a[take] for a in carry.lin)
             else:
                 x0, r, s = _linearize(model, asm, z, p)
+            # An undefined row (a missing reading, a relation that returns NaN or reads a
+            # node without a guess) has no weight, as in the general path: marked by a
+            # negative variance (its group factors without it) and a zero residual.
+            r, s = np.array(r), np.array(s)
+            missing = ~np.isfinite(r) | ~np.isfinite(s)
+            r[missing] = 0.0
+            s[missing] = -1.0
             x0s.append(x0)
-            rs.append(r)
-            ss.append(np.asarray(s))
+            rs.append(jnp.asarray(r))
+            ss.append(s)
+            gone.append(missing)
 
         def apply(f, inv, k, reweigh):
             sl = inv[k * size : (k + 1) * size]
@@ -258,7 +268,6 @@ class GlobalParity(AbstractMode):
                 f,
                 sl,
                 (rho, gam, pinv),
-                dof,
                 rs[k],
                 jnp.asarray(ss[k]),
                 x0s[k],
@@ -266,19 +275,22 @@ class GlobalParity(AbstractMode):
                 None if extra is None else (model, asm, *extra),
             )
 
+        def factor(rows_or_none):
+            return _device(_factor(basis.b0, basis.rho, groups, rows_or_none, eps, basis.jh), dtype)
+
         # Iteratively reweighted: variances that depend on x are re-evaluated at the
         # estimate until they settle (the spacecraft's settle at once). Isolation starts
         # from detection's settled variances.
         settle = varies and carry is None
         for _ in range(self.iterations if settle else 1):
             groups, inv = _groups(np.concatenate(ss))
-            f = _device(_factor(basis.b0, basis.rho, groups, None if settle else rows, eps), dtype)
+            f = factor(None if settle else rows)
             results = [apply(f, inv, k, settle) for k in range(len(parts))]
             if not settle:
                 break
             moved = False
             for k, res in enumerate(results):
-                s_new = np.asarray(res.pop("reweighed"))
+                s_new = np.where(gone[k], -1.0, np.asarray(res.pop("reweighed")))
                 step = ~np.all(np.isclose(s_new, ss[k], rtol=1e-5, atol=0.0), axis=1)
                 if step.any():
                     ss[k] = np.where(step[:, None], s_new, ss[k])
@@ -287,15 +299,18 @@ class GlobalParity(AbstractMode):
                 break
         if settle and rows is not None:
             groups, inv = _groups(np.concatenate(ss))
-            f = _device(_factor(basis.b0, basis.rho, groups, rows, eps), dtype)
+            f = factor(rows)
             results = [apply(f, inv, k, False) for k in range(len(parts))]
         ok_all = np.asarray(f.ok)[np.asarray(inv)]
+        seen = None if f.observable is None else np.asarray(f.observable)[np.asarray(inv)]
         kept = []
         for k, ((block, _), res) in enumerate(zip(parts, results, strict=True)):
             ok = ok_all[k * size : k * size + block.size]
             res = {key: np.array(v[: block.size]) for key, v in res.items()}
             if "estimate" in res:
                 res["estimate"][:, ~basis.observable] = np.nan
+                if seen is not None:
+                    res["estimate"][~seen[k * size : k * size + block.size]] = np.nan
             _store(out, res, block, ok, n)
             for a, v in zip(lin, (x0s[k], rs[k], ss[k]), strict=True):
                 a[block] = np.asarray(v)[: block.size]

@@ -172,6 +172,7 @@ class _Basis(NamedTuple):
     observable: np.ndarray  # [N] bool
     rank: int
     exact_only: int  # parity directions without noise at the reference (0: fast path ok)
+    jh: np.ndarray  # [M, N] the scaled Jacobian (rows rho, columns gam)
 
 
 _BASES: dict = {}
@@ -215,7 +216,7 @@ def _host_basis(J: np.ndarray, s: np.ndarray, eps: float) -> _Basis:
     sinv = 1 / S[:rank]
     pinv = Wt[:rank].T @ (sinv[:, None] * U[:, :rank].T)
     observable = (Wt[:rank] ** 2).sum(0) > 1 - 1e-3
-    return _Basis(rho, gam, b0, pinv, observable, rank, int((~pos).sum()))
+    return _Basis(rho, gam, b0, pinv, observable, rank, int((~pos).sum()), jh)
 
 
 class _Factor(NamedTuple):
@@ -227,33 +228,74 @@ class _Factor(NamedTuple):
     ok: Array
     Q: Array | None  # [n_masks, k, p] row-space bases of Bw[R] per mask
     rank: Array | None  # [n_masks]
+    dof: Array  # [G] parity dimensions (p, less what a group's missing rows take)
+    # Only where some group misses rows (else None: the basis's, shared by all):
+    pinv: Array | None  # [G, N, M] pseudo-inverse of the scaled Jacobian without them
+    observable: Array | None  # [G, N]
 
 
-def _factor(b0, rho, s, rows, eps) -> _Factor:
+def _factor(b0, rho, s, rows, eps, jh=None) -> _Factor:
     """Cholesky of C = B0ᵀ diag(s̃) B0 for each row of s [G, M] (distinct variances),
     and under each mask the row space of Bw[R] (SVD: rank and an orthonormal basis).
-    Host float64: a handful of small stacked factorizations, no compile."""
+    A negative variance marks a missing row (a NaN reading): that group's parity basis
+    is the part of B0 orthogonal to those rows (they carry no weight), its dof drops
+    by their rank, and its estimate takes the pseudo-inverse of `jh` (the scaled
+    Jacobian) without them. Host float64: a handful of small stacked factorizations,
+    no compile."""
     b0, rho, s = (np.asarray(a, np.float64) for a in (b0, rho, s))
-    st = rho**2 * s
-    C = np.einsum("mp,gm,mq->gpq", b0, st, b0)
+    missing = s < 0
+    st = rho**2 * np.where(missing, 0.0, s)
+    g_count, p = s.shape[0], b0.shape[1]
+    bases = np.broadcast_to(b0, (g_count, *b0.shape)).copy()  # [G, M, p]
+    dof = np.full(g_count, p, np.int32)
+    pinv = observable = None
+    if missing.any():
+        js = np.asarray(jh, np.float64)
+        pinv = np.empty((g_count, js.shape[1], js.shape[0]))
+        observable = np.empty((g_count, js.shape[1]), bool)
+        for g in range(g_count):
+            gone = np.flatnonzero(missing[g])
+            if gone.size:
+                _, sv, vt = np.linalg.svd(b0[gone], full_matrices=True)
+                rank = int(np.sum(sv > 1e3 * eps * max(np.abs(b0).max(), 1e-300)))
+                null = vt[rank:].T  # [p, p - rank]
+                bases[g] = np.concatenate([b0 @ null, np.zeros((b0.shape[0], rank))], axis=1)
+                bases[g][gone] = 0.0
+                dof[g] = p - rank
+            pinv[g], observable[g] = _pinv(np.where(missing[g][:, None], 0.0, js), eps)
+    # dof is each group's: its basis has zero columns beyond (they add nothing to C).
+    live = np.arange(p)[None, :] < dof[:, None]  # [G, p]
+    C = np.einsum("gmp,gm,gmq->gpq", bases, st, bases)
     ok = np.all(np.isfinite(C), axis=(1, 2)) & np.all(st >= 0, axis=1)
-    eye = np.eye(C.shape[1])
+    eye = np.eye(p)
     L = np.empty_like(C)
-    for g in range(C.shape[0]):
+    for g in range(g_count):
+        c = np.where(live[g][:, None] & live[g][None, :], C[g], eye)
         try:
-            L[g] = np.linalg.cholesky(C[g] if ok[g] else eye)
+            L[g] = np.linalg.cholesky(c if ok[g] else eye)
         except np.linalg.LinAlgError:  # not positive definite: the general path takes it
             L[g], ok[g] = eye, False
-    T = np.linalg.solve(L, np.broadcast_to(b0.T, (C.shape[0], *b0.T.shape)))  # [G, p, M]
+    T = np.linalg.solve(L, bases.transpose(0, 2, 1)) * live[:, :, None]  # [G, p, M]
     lev = np.sum(T**2, axis=1)
     tol = 1e3 * eps * np.sqrt(np.max(lev, axis=1))
     if rows is None:
-        return _Factor(T, lev, tol, ok, None, None)
+        return _Factor(T, lev, tol, ok, None, None, dof, pinv, observable)
     bw = np.concatenate([T.transpose(0, 2, 1), np.zeros((T.shape[0], 1, T.shape[1]))], axis=1)
     A = bw[:, np.asarray(rows)]  # [G, n_masks, k, p]
     _, sv, vt = np.linalg.svd(A, full_matrices=False)
     keep = sv > tol[:, None, None]
-    return _Factor(T, lev, tol, ok, vt * keep[..., None], keep.sum(-1).astype(np.int32))
+    q, rank = vt * keep[..., None], keep.sum(-1).astype(np.int32)
+    return _Factor(T, lev, tol, ok, q, rank, dof, pinv, observable)
+
+
+def _pinv(jh: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
+    """(pseudo-inverse [N, M], observable [N]) of a scaled Jacobian, as `_host_basis`."""
+    m, n = jh.shape
+    U, S, Wt = np.linalg.svd(jh, full_matrices=True)
+    tol = max(m, n) * eps * max(S[0] if S.size else 0.0, 1e-300)
+    rank = int(np.sum(S > tol))
+    pinv = Wt[:rank].T @ ((1 / S[:rank])[:, None] * U[:, :rank].T)
+    return pinv, (Wt[:rank] ** 2).sum(0) > 1 - 1e-3
 
 
 def _device(f: _Factor, dtype) -> _Factor:
@@ -261,7 +303,7 @@ def _device(f: _Factor, dtype) -> _Factor:
 
 
 @eqx.filter_jit
-def _apply(f: _Factor, group, basis, dof, r, s, x0, table, reweigh=None):
+def _apply(f: _Factor, group, basis, r, s, x0, table, reweigh=None):
     """Per trial (fast path): detection arrays, or consistency under each mask.
 
     With few groups (distinct variance vectors) every group is applied to every trial as
@@ -273,6 +315,7 @@ def _apply(f: _Factor, group, basis, dof, r, s, x0, table, reweigh=None):
     """
     rho, gam, pinv = basis
     g_count = f.T.shape[0]
+    dof = f.dof[group]  # [B]
     rt = rho[None, :] * r  # [B, M]
     if g_count <= _DENSE_GROUPS:
         u = jnp.take_along_axis(jnp.einsum("gpm,bm->bgp", f.T, rt), group[:, None, None], axis=1)[
@@ -288,7 +331,7 @@ def _apply(f: _Factor, group, basis, dof, r, s, x0, table, reweigh=None):
         else:
             proj = jnp.einsum("bmkp,bp->bmk", f.Q[group], u)
         dm = jnp.maximum(d[:, None] - jnp.sum(proj**2, axis=-1), 0.0)
-        dofm = dof - f.rank[group]
+        dofm = dof[:, None] - f.rank[group]
         thr = table[jnp.clip(dofm - 1, 0, table.shape[0] - 1), 0]
         return {"consistent": ~((dofm >= 1) & ~(dm <= thr)), "masked": dm, "masked_dof": dofm}
     if g_count <= _DENSE_GROUPS:
@@ -297,8 +340,12 @@ def _apply(f: _Factor, group, basis, dof, r, s, x0, table, reweigh=None):
         )[:, 0]
     else:
         omega = jnp.einsum("bpm,bp->bm", f.T[group], u)
-    st = rho[None, :] ** 2 * s
-    x = x0 - gam[None, :] * ((rt - st * omega) @ pinv.T)
+    st = rho[None, :] ** 2 * jnp.maximum(s, 0.0)  # a missing row (s < 0) has no weight
+    explained = rt - st * omega
+    if f.pinv is None:
+        x = x0 - gam[None, :] * (explained @ pinv.T)
+    else:
+        x = x0 - gam[None, :] * jnp.einsum("bm,bnm->bn", explained, f.pinv[group])
     lev, tol = f.leverage[group], f.tol[group][:, None]
     safe = (st > 0) & (lev > tol)
     resid = jnp.where(safe, omega / jnp.sqrt(jnp.where(safe, lev, 1.0)), 0.0)
@@ -306,8 +353,8 @@ def _apply(f: _Factor, group, basis, dof, r, s, x0, table, reweigh=None):
     return {
         "reject": (dof >= 1) & ~(d <= thr),
         "statistic": d,
-        "dof": jnp.full(d.shape, dof, jnp.int32),
-        "threshold": jnp.full(d.shape, thr),
+        "dof": dof.astype(jnp.int32),
+        "threshold": thr,
         "estimate": x,
         "residual": resid,
     } | ({} if reweigh is None else {"reweighed": _reweigh(x, x0, *reweigh)})
@@ -340,7 +387,10 @@ def _linearize(model, asm, readings, params):
         m = _trial_system(asm, model.sensor_sigma, p)
         x0 = _initial(m, sys, z)
         r, s, _ = _rows(m, sys, x0, z)
-        return x0, r, s
+        # A row undefined here (a missing reading, or a relation of a node a missing
+        # reading leaves without a guess) carries no weight, as in the general path; the
+        # update from x0 is exact for a constant Jacobian, so any finite x0 will do.
+        return jnp.where(jnp.isfinite(x0), x0, 0.0), r, s
 
     return jax.vmap(trial)(readings, params)
 
