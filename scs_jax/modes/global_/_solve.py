@@ -250,19 +250,16 @@ def _factor(b0, rho, s, rows, eps, jh=None) -> _Factor:
     dof = np.full(g_count, p, np.int32)
     pinv = observable = None
     if missing.any():
-        js = np.asarray(jh, np.float64)
-        pinv = np.empty((g_count, js.shape[1], js.shape[0]))
-        observable = np.empty((g_count, js.shape[1]), bool)
+        pinv = np.empty((g_count, jh.shape[1], jh.shape[0]))
+        observable = np.empty((g_count, jh.shape[1]), bool)
         for g in range(g_count):
-            gone = np.flatnonzero(missing[g])
-            if gone.size:
-                _, sv, vt = np.linalg.svd(b0[gone], full_matrices=True)
-                rank = int(np.sum(sv > 1e3 * eps * max(np.abs(b0).max(), 1e-300)))
-                null = vt[rank:].T  # [p, p - rank]
-                bases[g] = np.concatenate([b0 @ null, np.zeros((b0.shape[0], rank))], axis=1)
-                bases[g][gone] = 0.0
-                dof[g] = p - rank
-            pinv[g], observable[g] = _pinv(np.where(missing[g][:, None], 0.0, js), eps)
+            null, pinv[g], observable[g] = _without(b0, jh, missing[g], eps)
+            if null is not None:
+                bases[g] = np.concatenate(
+                    [b0 @ null, np.zeros((b0.shape[0], p - null.shape[1]))], axis=1
+                )
+                bases[g][missing[g]] = 0.0
+                dof[g] = null.shape[1]
     # dof is each group's: its basis has zero columns beyond (they add nothing to C).
     live = np.arange(p)[None, :] < dof[:, None]  # [G, p]
     C = np.einsum("gmp,gm,gmq->gpq", bases, st, bases)
@@ -286,6 +283,31 @@ def _factor(b0, rho, s, rows, eps, jh=None) -> _Factor:
     keep = sv > tol[:, None, None]
     q, rank = vt * keep[..., None], keep.sum(-1).astype(np.int32)
     return _Factor(T, lev, tol, ok, q, rank, dof, pinv, observable)
+
+
+_WITHOUT: dict = {}
+
+
+def _without(b0, jh, missing: np.ndarray, eps: float):
+    """(null basis [p, p'] of B0's missing rows, or None when none is missing; the
+    scaled Jacobian's pseudo-inverse and observable nodes without them), remembered per
+    basis and missing rows: groups share them, and so do the settling rounds."""
+    key = (id(b0), missing.tobytes())
+    hit = _WITHOUT.get(key)
+    if hit is not None and hit[0] is b0:
+        return hit[1]
+    null = None
+    gone = np.flatnonzero(missing)
+    if gone.size:
+        _, sv, vt = np.linalg.svd(b0[gone], full_matrices=True)
+        rank = int(np.sum(sv > 1e3 * eps * max(np.abs(b0).max(), 1e-300)))
+        null = vt[rank:].T
+    js = np.where(missing[:, None], 0.0, np.asarray(jh, np.float64))
+    value = (null, *_pinv(js, eps))
+    if len(_WITHOUT) >= 4096:
+        _WITHOUT.pop(next(iter(_WITHOUT)))
+    _WITHOUT[key] = (b0, value)
+    return value
 
 
 def _pinv(jh: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
