@@ -415,32 +415,28 @@ def test_a_missing_reading_on_the_shared_path_is_the_model_without_that_sensor()
     from scs_jax.apps.spacecraft.simulator import simulate
     from scs_jax.model import groups_of, sensors_of
 
-    jax.config.update("jax_enable_x64", True)
-    try:
-        p = SpacecraftParams()
-        faults = F.concat(F.no_fault(4), F.sensor_bias(4, "accel_x", 0.02))
-        z = np.array(simulate(p, jax.random.PRNGKey(3), 8, faults, dtype=jnp.float64).readings)
-        model = spacecraft_model(p)
-        for name in ("cmd_1", "gps_z"):
-            j = model.sensor_names.index(name)
-            missing = z.copy()
-            missing[:, j] = np.nan
-            table = jnp.full((64, 1), 1e9)
-            run = GlobalParity()._run
-            _, carry = run(model, jnp.asarray(missing), {}, None, table, lambda t: t)
-            assert carry.fast.all()  # every trial stayed on the shared path
-            got = scs.diagnose(model, missing, pfa=0.01, mode="global")
-            sensors = [s for s in sensors_of(model) if s.name != name]
-            groups = [g for g in groups_of(model) if name not in g.members]
-            with warnings.catch_warnings():  # the model without it warns of what it lacks
-                warnings.simplefilter("ignore")
-                alone = Model(list(model.components), sensors, groups).build()
-            want = scs.diagnose(alone, np.delete(z, j, axis=1), pfa=0.01, mode="global")
-            np.testing.assert_array_equal(got.nodes.dof, want.nodes.dof)
-            np.testing.assert_allclose(got.nodes.statistic, want.nodes.statistic, rtol=1e-4)
-            np.testing.assert_allclose(got.estimate, want.estimate, rtol=1e-4, atol=1e-6)
-            shared = [got.candidate_names.index(c) for c in want.candidate_names]
-            np.testing.assert_array_equal(np.asarray(got.suspects)[:, shared], want.suspects)
-            assert not np.asarray(got.suspects)[:, got.candidate_names.index(name)].any()
-    finally:
-        jax.config.update("jax_enable_x64", False)
+    p = SpacecraftParams()
+    faults = F.concat(F.no_fault(4), F.sensor_bias(4, "accel_x", 0.02))
+    z = np.array(simulate(p, jax.random.PRNGKey(3), 8, faults, dtype=jnp.float64).readings)
+    model = spacecraft_model(p)
+    for name in ("cmd_1", "gps_z"):
+        j = model.sensor_names.index(name)
+        missing = z.copy()
+        missing[:, j] = np.nan
+        table = jnp.full((64, 1), 1e9)
+        run = GlobalParity()._run
+        _, carry = run(model, jnp.asarray(missing), {}, None, table, lambda t: t)
+        assert carry.fast.all()  # every trial stayed on the shared path
+        got = scs.diagnose(model, missing, pfa=0.01, mode="global")
+        sensors = [s for s in sensors_of(model) if s.name != name]
+        groups = [g for g in groups_of(model) if name not in g.members]
+        with warnings.catch_warnings():  # the model without it warns of what it lacks
+            warnings.simplefilter("ignore")
+            alone = Model(list(model.components), sensors, groups).build()
+        want = scs.diagnose(alone, np.delete(z, j, axis=1), pfa=0.01, mode="global")
+        np.testing.assert_array_equal(got.nodes.dof, want.nodes.dof)
+        np.testing.assert_allclose(got.nodes.statistic, want.nodes.statistic, rtol=1e-4)
+        np.testing.assert_allclose(got.estimate, want.estimate, rtol=1e-4, atol=1e-6)
+        shared = [got.candidate_names.index(c) for c in want.candidate_names]
+        np.testing.assert_array_equal(np.asarray(got.suspects)[:, shared], want.suspects)
+        assert not np.asarray(got.suspects)[:, got.candidate_names.index(name)].any()

@@ -4,7 +4,9 @@
   path's one factorization per call, the general per-trial path);
 - `_rows`: the constraint and reading rows, their Jacobian and the initial guess, by
   relation families (`System`: the rows' static structure);
-- `_solve`: Gauss–Newton, the parity test and the deletion formula for every candidate.
+- `_solve`: the shared factorization (a constant Jacobian factored once on the host,
+  trials grouped by variances and missing rows, the deletion formula for every
+  candidate); `_general`: each trial its own Gauss–Newton fit and factorization.
 
 `system` and `System` describe a model's rows; `assembly`, `param_fields`, `trial`, `rows`
 and `jacobian` evaluate them for one trial (`scs_jax.analysis` reads the model's linear

@@ -43,22 +43,13 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import Array
 
 from ...consistency import ChiSquare
 from .._base import AbstractMode, Detection, NodeStats
 from .._blocks import blocks, padded_size
+from ._general import _general_kernel
 from ._rows import System, _system, _varies, assembly, param_fields, system
-from ._solve import (
-    _MIN_GROUPS,
-    _apply,
-    _cached_basis,
-    _device,
-    _factor,
-    _general_kernel,
-    _linearize,
-    _reference,
-)
+from ._solve import _apply, _cached_basis, _device, _factor, _groups, _linearize, _reference
 
 __all__ = ["GlobalParity", "System", "system"]
 
@@ -392,22 +383,3 @@ def _store(out: dict, res: dict, block: np.ndarray, ok: np.ndarray, n: int) -> N
         if key not in out:
             out[key] = np.zeros((n, *val.shape[1:]), val.dtype)
         out[key][block[ok]] = val[ok]
-
-
-def _groups(s: np.ndarray) -> tuple[Array, Array]:
-    """Distinct rows of s [B, M] (padded to a power of two by repetition, so a new count
-    rarely recompiles) and each trial's row index. Only the columns that vary are
-    compared, each row as one opaque value (np.unique over rows, axis=0, is 100x
-    slower here)."""
-    s = np.ascontiguousarray(s)
-    varying = ~np.all(s == s[:1], axis=0)
-    if not varying.any():
-        return jnp.asarray(np.repeat(s[:1], _MIN_GROUPS, axis=0)), jnp.zeros(s.shape[:1], jnp.int32)
-    v = np.ascontiguousarray(s[:, varying])
-    keys = v.view(np.dtype((np.void, v.dtype.itemsize * v.shape[1]))).ravel()
-    _, first, inv = np.unique(keys, return_index=True, return_inverse=True)
-    groups = s[first]
-    inv = inv.reshape(-1).astype(np.int32)
-    g = max(_MIN_GROUPS, padded_size(len(groups)))
-    groups = np.concatenate([groups, np.repeat(groups[-1:], g - len(groups), axis=0)])
-    return jnp.asarray(groups), jnp.asarray(inv)
