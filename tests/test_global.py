@@ -61,7 +61,7 @@ def test_random_linear_models_match_the_reference():
         compared += 1
         if compared == wanted:
             break
-    assert compared == (wanted or 2)
+    assert compared == (wanted or 1)
 
 
 def test_spacecraft_matches_the_reference():
@@ -373,11 +373,11 @@ def test_deletion_formula_equals_resolving_every_suspension():
     each trial is factored once and every suspension follows by the deletion formula
     (`solver="per_trial"`); it equals re-solving each suspension at the same
     linearization (`deletion=False`): dof exactly, D to rounding, on every single and
-    pair suspension of random models with missing readings: by default a nonlinear loop
-    and a nonlinear model with exact sensors; SCS_DELETION=N for the first N."""
+    pair suspension of random models with missing readings: by default a nonlinear loop;
+    SCS_DELETION=N for the first N (8 pass, with nonlinear models and exact sensors)."""
     wanted = int(os.environ.get("SCS_DELETION", "0"))
     compared = 0
-    for t in range(40) if wanted else (2, 4):
+    for t in range(40) if wanted else (2,):
         case = random_case(t, batch=8)
         model = case.declared.build()
         if not np.isnan(case.readings).any():
@@ -401,7 +401,7 @@ def test_deletion_formula_equals_resolving_every_suspension():
         compared += 1
         if compared == wanted:
             break
-    assert compared == (wanted or 2)
+    assert compared == (wanted or 1)
 
 
 def test_a_missing_reading_on_the_shared_path_is_the_model_without_that_sensor():
