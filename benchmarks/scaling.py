@@ -1,4 +1,4 @@
-"""How the cost of a diagnosis grows with model size and candidate count (issue 6).
+"""How the cost of a diagnosis grows with model size and candidate count.
 
 Synthetic models of 10 to 1,000 objects (components + sensors):
 

@@ -1,4 +1,4 @@
-"""Throughput of the vectorized engine against the per-trial reference (issue 6).
+"""Throughput of the vectorized engine against the per-trial reference.
 
 One diagnosis = detection plus every single suspension and group on the spacecraft
 model (46 candidates), or plus every pair of objects as well (1036). The trials are
@@ -145,7 +145,7 @@ def _changes(args, head: int, pfa: float, log) -> list:
     model = spacecraft_model(p)
     r32 = jnp.asarray(readings)
     # Each speed change, before and after, in this run, on the same trials, through
-    # the public API: `diagnose(method=...)` selects the earlier kernels. (Issue 6's
+    # the public API: `diagnose(method=...)` selects the earlier kernels. (The first engine's
     # "detection layout" and "re-packing" rows timed kernels that are private or gone;
     # their last numbers are in docs/results_throughput.md.)
     changes = []
@@ -171,7 +171,7 @@ def _changes(args, head: int, pfa: float, log) -> list:
         vm = method_time(cands, "vmap", block[:256], 1)
         pl = method_time(cands, "unrolled", block, args.repeat)
         changes.append(_change(name, "vmap", vm, "planned (unrolled)", pl, n_block, 256))
-    # Issue 11: the same diagnose() end to end, unrolled kernels (before) vs family
+    # Scale work: the same diagnose() end to end, unrolled kernels (before) vs family
     # kernels (after, the default), first call (compile + run) and warm rate.
     for cands in ("singles", "pairs"):
         timed = {}
@@ -193,7 +193,7 @@ def _changes(args, head: int, pfa: float, log) -> list:
                 head,
             )
         )
-    # Issue 11, fifth pass: blocks of trials dispatched from one thread per CPU core
+    # Scale work, fifth pass: blocks of trials dispatched from one thread per CPU core
     # (`scs_jax.runtime.THREADS`: None) vs from this thread alone (1). Warm calls,
     # alternated, best of 2 * repeat each.
     from scs_jax import runtime

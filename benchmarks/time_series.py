@@ -1,4 +1,4 @@
-"""The spacecraft over a maneuver (issue 12): persistence windows, time to detect, drift.
+"""The spacecraft over a maneuver: persistence windows, time to detect, drift.
 
 B trajectories of T VHM steps (1 Hz; thrusters fired by `firing_schedule("cycle")`:
 every thruster ON every other step), the integrators' r0, v0 carried from step to step
