@@ -246,12 +246,13 @@ class GlobalParity(AbstractMode):
             # An undefined row (a missing reading, a relation that returns NaN or reads a
             # node without a guess) has no weight, as in the general path: marked by a
             # negative variance (its group factors without it) and a zero residual.
-            r, s = np.array(r), np.array(s)
-            missing = ~np.isfinite(r) | ~np.isfinite(s)
-            r[missing] = 0.0
-            s[missing] = -1.0
+            s = np.array(s)
+            missing = ~np.isfinite(np.asarray(r)) | ~np.isfinite(s)
+            if missing.any():  # complete blocks keep r on the device
+                r = jnp.asarray(np.where(missing, 0.0, np.asarray(r)), r.dtype)
+                s[missing] = -1.0
             x0s.append(x0)
-            rs.append(jnp.asarray(r))
+            rs.append(r)
             ss.append(s)
             gone.append(missing)
 
