@@ -11,6 +11,7 @@ from .diagnosis import _inputs as inputs
 from .low_level import _redundant as low_level
 from .model import _components as components
 from .modes.global_ import _rows as global_rows
+from .modes.global_ import _shared as global_shared
 from .modes.one_pass import _family_calls as family_calls
 from .modes.one_pass import _kernel_call as kernel_call
 from .modes.one_pass import _lanes as lanes
@@ -31,6 +32,7 @@ __all__ = [
     "family_calls",
     "fig20",
     "global_rows",
+    "global_shared",
     "inputs",
     "kernel_call",
     "lanes",

@@ -440,3 +440,50 @@ def test_a_missing_reading_on_the_shared_path_is_the_model_without_that_sensor()
         shared = [got.candidate_names.index(c) for c in want.candidate_names]
         np.testing.assert_array_equal(np.asarray(got.suspects)[:, shared], want.suspects)
         assert not np.asarray(got.suspects)[:, got.candidate_names.index(name)].any()
+
+
+def test_missing_readings_and_trials_with_their_own_variances_match_the_general_path(
+    monkeypatch,
+):
+    """Trials missing readings (one or two, at random sensors) stay on the shared basis:
+    their missing rows removed in the kernel, and the trials whose variances no other
+    trial shares (a missing command leaves its thrusters' variances to the estimate)
+    factored in the kernel. Statistic, dof, estimate, residuals and every suspension's
+    statistic equal the general path's (each trial solved on its own, by SVD)."""
+    from scs_jax._testing import global_shared
+    from scs_jax.apps.spacecraft import faults as F
+    from scs_jax.apps.spacecraft.model import spacecraft_model
+    from scs_jax.apps.spacecraft.params import SpacecraftParams
+    from scs_jax.apps.spacecraft.simulator import simulate
+    from scs_jax.suspensions import candidate_masks
+
+    p = SpacecraftParams()
+    faults = F.concat(F.no_fault(16), F.sensor_bias(16, "accel_x", 0.02))
+    z = np.array(simulate(p, jax.random.PRNGKey(7), 32, faults, dtype=jnp.float64).readings)
+    model = spacecraft_model(p)
+    rng = np.random.default_rng(2)
+    cmds = [j for j, n in enumerate(model.sensor_names) if n.startswith("cmd")]
+    z[np.arange(0, 32, 2), rng.choice(cmds, 16)] = np.nan  # half the trials miss a command
+    z[np.arange(1, 32, 4), rng.integers(0, z.shape[1], 8)] = np.nan
+    z[np.arange(1, 32, 8), rng.integers(0, z.shape[1], 4)] = np.nan  # some miss two
+    calls = []
+    own = global_shared._apply_own
+    monkeypatch.setattr(
+        global_shared, "_apply_own", lambda *a, **k: calls.append(a[1].shape) or own(*a, **k)
+    )
+    masks = candidate_masks(model, "pairs")[1]
+    shared, general = GlobalParity(), GlobalParity(solver="per_trial")
+    a = scs.diagnose(model, z, pfa=0.01, mode=shared)
+    assert calls  # some trials were factored in the kernel
+    b = scs.diagnose(model, z, pfa=0.01, mode=general)
+    np.testing.assert_array_equal(np.asarray(a.nodes.dof), np.asarray(b.nodes.dof))
+    # Variances that depend on x settle to 1e-5 (shared path) or over the Gauss–Newton
+    # steps (general path): statistics agree to about that.
+    np.testing.assert_allclose(a.nodes.statistic, b.nodes.statistic, rtol=1e-4)
+    np.testing.assert_allclose(a.estimate, b.estimate, rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(a.residual, b.residual, rtol=1e-3, atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(a.suspects), np.asarray(b.suspects))
+    d_a, dof_a = shared.statistics(model, z, masks)
+    d_b, dof_b = general.statistics(model, z, masks)
+    np.testing.assert_array_equal(dof_a, dof_b)
+    np.testing.assert_allclose(d_a, d_b, rtol=1e-4, atol=1e-8)

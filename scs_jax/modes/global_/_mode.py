@@ -49,7 +49,9 @@ from .._base import AbstractMode, Detection, NodeStats
 from .._blocks import blocks, padded_size
 from ._general import _general_kernel
 from ._rows import System, _system, _varies, assembly, param_fields, system
-from ._solve import _apply, _cached_basis, _device, _factor, _groups, _linearize, _reference
+from ._shared import _store
+from ._shared import fast as _fast
+from ._solve import _cached_basis, _reference
 
 __all__ = ["GlobalParity", "System", "system"]
 
@@ -181,7 +183,8 @@ class GlobalParity(AbstractMode):
             # Every trial, missing readings included (rows without weight); the ones it
             # cannot represent go to the general path.
             idx = np.flatnonzero(finite) if carry is not None else np.arange(n)
-            ok, lin = self._fast(
+            out, ok, lin = _fast(
+                self,
                 model,
                 asm,
                 readings,
@@ -192,7 +195,6 @@ class GlobalParity(AbstractMode):
                 table,
                 eps,
                 fields,
-                out,
                 carry,
                 place,
             )
@@ -212,105 +214,6 @@ class GlobalParity(AbstractMode):
         routed = np.zeros(n, bool)
         routed[np.setdiff1d(np.arange(n), todo)] = True
         return out, _Carry(prep, routed, lin)
-
-    def _fast(
-        self, model, asm, readings, params, idx, basis, rows, table, eps, fields, out, carry, place
-    ):
-        """Complete trials of a model with a constant Jacobian: one factorization per
-        distinct variance vector (the host groups them over the whole call), a few
-        matrix products per trial. Returns which trials it could represent (the others
-        go to the general path) and their linearization (x0, r, s), reused by isolation."""
-        n = readings.shape[0]
-        dtype = readings.dtype
-        rho, gam, b0, pinv = (jnp.asarray(a, dtype) for a in basis[:4])
-        varies = _varies(model, fields, "variance")
-        lin = (
-            np.zeros((n, model.n_nodes), dtype),
-            np.zeros((n, basis.rho.size), dtype),
-            np.zeros((n, basis.rho.size), dtype),
-        )
-        if idx.size == 0:
-            return np.ones(0, bool), lin
-        size = min(self.chunk, padded_size(idx.size))
-        parts = list(blocks(idx, size))
-        # Blocks are cut on the host (CPU arrays: no device gathers to dispatch).
-        host = jax.tree.map(np.asarray, (readings, params))
-        inputs, x0s, rs, ss, gone = [], [], [], [], []
-        for _, take in parts:
-            z, p = place(jax.tree.map(lambda a, take=take: a[take], host))
-            inputs.append((z, p))
-            if carry is not None:
-                x0, r, s = (a[take] for a in carry.lin)
-            else:
-                x0, r, s = _linearize(model, asm, z, p)
-            # An undefined row (a missing reading, a relation that returns NaN or reads a
-            # node without a guess) has no weight, as in the general path: marked by a
-            # negative variance (its group factors without it) and a zero residual.
-            s = np.array(s)
-            missing = ~np.isfinite(np.asarray(r)) | ~np.isfinite(s)
-            if missing.any():  # complete blocks keep r on the device
-                r = jnp.asarray(np.where(missing, 0.0, np.asarray(r)), r.dtype)
-                s[missing] = -1.0
-            x0s.append(x0)
-            rs.append(r)
-            ss.append(s)
-            gone.append(missing)
-
-        def apply(f, inv, k, reweigh):
-            sl = inv[k * size : (k + 1) * size]
-            extra = (*inputs[k], jnp.asarray(basis.observable)) if reweigh else None
-            return _apply(
-                f,
-                sl,
-                (rho, gam, pinv),
-                rs[k],
-                jnp.asarray(ss[k]),
-                x0s[k],
-                table,
-                None if extra is None else (model, asm, *extra),
-            )
-
-        def factor(rows_or_none):
-            return _device(_factor(basis.b0, basis.rho, groups, rows_or_none, eps, basis.jh), dtype)
-
-        # Iteratively reweighted: variances that depend on x are re-evaluated at the
-        # estimate until they settle (the spacecraft's settle at once). Isolation starts
-        # from detection's settled variances.
-        settle = varies and carry is None
-        for _ in range(self.iterations if settle else 1):
-            groups, inv = _groups(np.concatenate(ss))
-            f = factor(None if settle else rows)
-            results = [apply(f, inv, k, settle) for k in range(len(parts))]
-            if not settle:
-                break
-            moved = False
-            for k, res in enumerate(results):
-                s_new = np.where(gone[k], -1.0, np.asarray(res.pop("reweighed")))
-                step = ~np.all(np.isclose(s_new, ss[k], rtol=1e-5, atol=0.0), axis=1)
-                if step.any():
-                    ss[k] = np.where(step[:, None], s_new, ss[k])
-                    moved = True
-            if not moved:
-                break
-        if settle and rows is not None:
-            groups, inv = _groups(np.concatenate(ss))
-            f = factor(rows)
-            results = [apply(f, inv, k, False) for k in range(len(parts))]
-        ok_all = np.asarray(f.ok)[np.asarray(inv)]
-        seen = None if f.observable is None else np.asarray(f.observable)[np.asarray(inv)]
-        kept = []
-        for k, ((block, _), res) in enumerate(zip(parts, results, strict=True)):
-            ok = ok_all[k * size : k * size + block.size]
-            res = {key: np.array(v[: block.size]) for key, v in res.items()}
-            if "estimate" in res:
-                res["estimate"][:, ~basis.observable] = np.nan
-                if seen is not None:
-                    res["estimate"][~seen[k * size : k * size + block.size]] = np.nan
-            _store(out, res, block, ok, n)
-            for a, v in zip(lin, (x0s[k], rs[k], ss[k]), strict=True):
-                a[block] = np.asarray(v)[: block.size]
-            kept.append(ok)
-        return np.concatenate(kept), lin
 
     def _blocks(
         self, kernel, idx, static, readings, params, rows, table, place, out, general=False
@@ -368,7 +271,7 @@ class GlobalParity(AbstractMode):
 
 class _Carry(NamedTuple):
     """What isolation reuses from detection: the host factorization, which trials the
-    fast path took, and their settled linearization (x0, r, s), by trial."""
+    fast path took, and their settled linearization (x0, r, s, missing rows), by trial."""
 
     prep: tuple
     fast: np.ndarray
@@ -377,10 +280,3 @@ class _Carry(NamedTuple):
     def take(self, rows: np.ndarray) -> _Carry:
         lin = None if self.lin is None else tuple(a[rows] for a in self.lin)
         return _Carry(self.prep, self.fast[rows], lin)
-
-
-def _store(out: dict, res: dict, block: np.ndarray, ok: np.ndarray, n: int) -> None:
-    for key, val in res.items():
-        if key not in out:
-            out[key] = np.zeros((n, *val.shape[1:]), val.dtype)
-        out[key][block[ok]] = val[ok]

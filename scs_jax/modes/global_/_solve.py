@@ -14,6 +14,7 @@ from jax import Array
 
 from ...model import cast
 from .._blocks import padded_size
+from ._missing import Removed
 from ._rows import _initial, _jacobian, _rows, _system
 from ._rows import trial as _trial_system
 
@@ -31,6 +32,7 @@ class _Basis(NamedTuple):
     rank: int
     exact_only: int  # parity directions without noise at the reference (0: fast path ok)
     jh: np.ndarray  # [M, N] the scaled Jacobian (rows rho, columns gam)
+    fill: np.ndarray  # [M] a missing row's placeholder variance (the reference's)
 
 
 _BASES: dict = {}
@@ -74,7 +76,8 @@ def _host_basis(J: np.ndarray, s: np.ndarray, eps: float) -> _Basis:
     sinv = 1 / S[:rank]
     pinv = Wt[:rank].T @ (sinv[:, None] * U[:, :rank].T)
     observable = (Wt[:rank] ** 2).sum(0) > 1 - 1e-3
-    return _Basis(rho, gam, b0, pinv, observable, rank, int((~pos).sum()), jh)
+    fill = np.where(valid & (s >= 0), s, 1.0)
+    return _Basis(rho, gam, b0, pinv, observable, rank, int((~pos).sum()), jh, fill)
 
 
 class _Factor(NamedTuple):
@@ -86,85 +89,68 @@ class _Factor(NamedTuple):
     ok: Array
     Q: Array | None  # [n_masks, k, p] row-space bases of Bw[R] per mask
     rank: Array | None  # [n_masks]
-    dof: Array  # [G] parity dimensions (p, less what a group's missing rows take)
-    # Only where some group misses rows (else None: the basis's, shared by all):
-    pinv: Array | None  # [G, N, M] pseudo-inverse of the scaled Jacobian without them
-    observable: Array | None  # [G, N]
+    dof: Array  # [G] parity dimensions
+    # Only where some trial misses rows (else None), in float64 where JAX has it:
+    omega: Array | None  # [G, M+1, M+1] Ω = Bw Bwᵀ, a zero row and column for the pad
+    h: Array | None  # [G, n_masks, k, M+1] Q_R Bwᵀ
+    qkeep: Array | None  # [G, n_masks, k] 1 on Q_R's rows, 0 on its padding
 
 
-def _factor(b0, rho, s, rows, eps, jh=None) -> _Factor:
+def _factor(b0, rho, s, rows, eps, missing=False) -> _Factor:
     """Cholesky of C = B0ᵀ diag(s̃) B0 for each row of s [G, M] (distinct variances),
     and under each mask the row space of Bw[R] (SVD: rank and an orthonormal basis).
-    A negative variance marks a missing row (a NaN reading): that group's parity basis
-    is the part of B0 orthogonal to those rows (they carry no weight), its dof drops
-    by their rank, and its estimate takes the pseudo-inverse of `jh` (the scaled
-    Jacobian) without them. Host float64: a handful of small stacked factorizations,
-    no compile."""
+    `missing`: some trial misses rows; also Ω = Bw Bwᵀ and Q_R Bwᵀ, from which the
+    kernel removes each trial's missing rows (`_missing`). Host float64: a handful of
+    small stacked factorizations, no compile."""
     b0, rho, s = (np.asarray(a, np.float64) for a in (b0, rho, s))
-    missing = s < 0
-    st = rho**2 * np.where(missing, 0.0, s)
+    st = rho**2 * s
     g_count, p = s.shape[0], b0.shape[1]
-    bases = np.broadcast_to(b0, (g_count, *b0.shape)).copy()  # [G, M, p]
     dof = np.full(g_count, p, np.int32)
-    pinv = observable = None
-    if missing.any():
-        pinv = np.empty((g_count, jh.shape[1], jh.shape[0]))
-        observable = np.empty((g_count, jh.shape[1]), bool)
-        for g in range(g_count):
-            null, pinv[g], observable[g] = _without(b0, jh, missing[g], eps)
-            if null is not None:
-                bases[g] = np.concatenate(
-                    [b0 @ null, np.zeros((b0.shape[0], p - null.shape[1]))], axis=1
-                )
-                bases[g][missing[g]] = 0.0
-                dof[g] = null.shape[1]
-    # dof is each group's: its basis has zero columns beyond (they add nothing to C).
-    live = np.arange(p)[None, :] < dof[:, None]  # [G, p]
-    C = np.einsum("gmp,gm,gmq->gpq", bases, st, bases)
+    C = np.matmul(b0.T[None] * st[:, None, :], b0)  # [G, p, p]
     ok = np.all(np.isfinite(C), axis=(1, 2)) & np.all(st >= 0, axis=1)
-    eye = np.eye(p)
-    L = np.empty_like(C)
-    for g in range(g_count):
-        c = np.where(live[g][:, None] & live[g][None, :], C[g], eye)
-        try:
-            L[g] = np.linalg.cholesky(c if ok[g] else eye)
-        except np.linalg.LinAlgError:  # not positive definite: the general path takes it
-            L[g], ok[g] = eye, False
-    T = np.linalg.solve(L, bases.transpose(0, 2, 1)) * live[:, :, None]  # [G, p, M]
+    C[~ok] = np.eye(p)
+    try:  # one stacked factorization; the loop only when some group is not positive definite
+        L = np.linalg.cholesky(C)
+    except np.linalg.LinAlgError:
+        L = np.empty_like(C)
+        for g in range(g_count):
+            try:
+                L[g] = np.linalg.cholesky(C[g])
+            except np.linalg.LinAlgError:  # the general path takes it
+                L[g], ok[g] = np.eye(p), False
+    T = np.linalg.solve(L, np.broadcast_to(b0.T, (g_count, *b0.T.shape)))  # [G, p, M]
     lev = np.sum(T**2, axis=1)
     tol = 1e3 * eps * np.sqrt(np.max(lev, axis=1))
-    if rows is None:
-        return _Factor(T, lev, tol, ok, None, None, dof, pinv, observable)
-    bw = np.concatenate([T.transpose(0, 2, 1), np.zeros((T.shape[0], 1, T.shape[1]))], axis=1)
-    A = bw[:, np.asarray(rows)]  # [G, n_masks, k, p]
-    _, sv, vt = np.linalg.svd(A, full_matrices=False)
-    keep = sv > tol[:, None, None]
-    q, rank = vt * keep[..., None], keep.sum(-1).astype(np.int32)
-    return _Factor(T, lev, tol, ok, q, rank, dof, pinv, observable)
+    omega = h = qkeep = q = rank = None
+    if missing:
+        tp = np.concatenate([T, np.zeros((g_count, p, 1))], axis=2)
+        omega = np.matmul(tp.transpose(0, 2, 1), tp)
+    if rows is not None:
+        bw = np.concatenate([T.transpose(0, 2, 1), np.zeros((g_count, 1, p))], axis=1)
+        A = bw[:, np.asarray(rows)]  # [G, n_masks, k, p]
+        _, sv, vt = np.linalg.svd(A, full_matrices=False)
+        keep = sv > tol[:, None, None]
+        q, rank = vt * keep[..., None], keep.sum(-1).astype(np.int32)
+        if missing:
+            h = np.matmul(q, tp[:, None])
+            qkeep = keep.astype(np.float64)
+    return _Factor(T, lev, tol, ok, q, rank, dof, omega, h, qkeep)
 
 
-_WITHOUT: dict = {}
+_SEEN: dict = {}
 
 
-def _without(b0, jh, missing: np.ndarray, eps: float):
-    """(null basis [p, p'] of B0's missing rows, or None when none is missing; the
-    scaled Jacobian's pseudo-inverse and observable nodes without them), remembered per
-    basis and missing rows: groups share them, and so do the settling rounds."""
-    key = (id(b0), missing.tobytes())
-    hit = _WITHOUT.get(key)
-    if hit is not None and hit[0] is b0:
+def _observable_without(jh, missing: np.ndarray, eps: float) -> np.ndarray:
+    """[N] nodes the scaled Jacobian `jh` observes without the `missing` rows [M],
+    remembered per Jacobian and missing rows (trials and calls share them)."""
+    key = (id(jh), missing.tobytes())
+    hit = _SEEN.get(key)
+    if hit is not None and hit[0] is jh:
         return hit[1]
-    null = None
-    gone = np.flatnonzero(missing)
-    if gone.size:
-        _, sv, vt = np.linalg.svd(b0[gone], full_matrices=True)
-        rank = int(np.sum(sv > 1e3 * eps * max(np.abs(b0).max(), 1e-300)))
-        null = vt[rank:].T
-    js = np.where(missing[:, None], 0.0, np.asarray(jh, np.float64))
-    value = (null, *_pinv(js, eps))
-    if len(_WITHOUT) >= 4096:
-        _WITHOUT.pop(next(iter(_WITHOUT)))
-    _WITHOUT[key] = (b0, value)
+    value = _pinv(np.where(missing[:, None], 0.0, np.asarray(jh, np.float64)), eps)[1]
+    if len(_SEEN) >= 4096:
+        _SEEN.pop(next(iter(_SEEN)))
+    _SEEN[key] = (jh, value)
     return value
 
 
@@ -179,55 +165,99 @@ def _pinv(jh: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _device(f: _Factor, dtype) -> _Factor:
-    return jax.tree.map(lambda a: jnp.asarray(a, dtype if a.dtype.kind == "f" else a.dtype), f)
+    """On the device, in the batch's dtype; the Gram arrays for missing rows in float64
+    where JAX has it (their rank decisions difference near-equal numbers)."""
+    hi = jax.dtypes.canonicalize_dtype(jnp.float64)
+    exact = {"omega": hi, "h": hi, "qkeep": hi}
+    return _Factor(
+        *(
+            None
+            if a is None
+            else jnp.asarray(a, exact.get(name, dtype) if a.dtype.kind == "f" else a.dtype)
+            for name, a in zip(_Factor._fields, f, strict=True)
+        )
+    )
+
+
+def _by_group(spec: str, stacked: Array, group: Array, x: Array) -> Array:
+    """einsum(spec) of each trial's group's array (stacked [G, ...]) with its x [B, ...].
+    With few groups every group is applied to every trial as one product and each trial
+    keeps its own: dense work instead of per-trial gathers of the group's matrices."""
+    ins, out = spec.split("->")
+    a, b = ins.split(",")
+    if stacked.shape[0] <= _DENSE_GROUPS:
+        full = jnp.einsum(f"g{a},b{b}->bg{out}", stacked, x)
+        return jnp.take_along_axis(full, group.reshape(-1, *[1] * (full.ndim - 1)), axis=1)[:, 0]
+    return jnp.einsum(f"b{a},b{b}->b{out}", stacked[group], x)
 
 
 @eqx.filter_jit
-def _apply(f: _Factor, group, basis, r, s, x0, table, reweigh=None):
+def _apply(f: _Factor, group, basis, r, s, x0, table, reweigh=None, gone=None):
     """Per trial (fast path): detection arrays, or consistency under each mask.
 
-    With few groups (distinct variance vectors) every group is applied to every trial as
-    one matrix product and each trial keeps its own: dense work instead of per-trial
-    gathers of [p, M] and [n_masks, k, p] matrices. Under a mask, D_R = ‖u‖² − ‖Q u‖²
-    (Q orthonormal rows): exact to eps·D, far below any threshold for D < 1e4 / eps.
-    `reweigh` = (model, asm, readings, params, observable): also return the row variances
-    at the estimate ("settled"), for variances that depend on x.
+    Under a mask, D_R = ‖u‖² − ‖Q u‖² (Q orthonormal rows): exact to eps·D, far below
+    any threshold for D < 1e4 / eps. `gone` [B, km]: each trial's missing rows (padded
+    with M), removed by the deletion formula (`_missing`; their r and s may be any
+    finite values). `reweigh` = (model, asm, readings, params, observable): also return
+    the row variances at the estimate ("settled"), for variances that depend on x.
     """
     rho, gam, pinv = basis
-    g_count = f.T.shape[0]
     dof = f.dof[group]  # [B]
     rt = rho[None, :] * r  # [B, M]
-    if g_count <= _DENSE_GROUPS:
-        u = jnp.take_along_axis(jnp.einsum("gpm,bm->bgp", f.T, rt), group[:, None, None], axis=1)[
-            :, 0
-        ]
-    else:
-        u = jnp.einsum("bpm,bm->bp", f.T[group], rt)
+    u = _by_group("pm,m->p", f.T, group, rt)
     d = jnp.sum(u**2, axis=-1)
+    removed = None
+    if gone is not None:
+        # A Gram pivot below this fraction of its diagonal is rounding.
+        rel = 1e3 * float(jnp.finfo(f.omega.dtype).eps)
+        tp = jnp.concatenate([f.T, jnp.zeros((*f.T.shape[:2], 1), f.T.dtype)], axis=2)
+        bu = jnp.einsum("bjp,bp->bj", tp[group[:, None], :, gone], u)
+        rows_g = f.omega[group[:, None], gone, :]  # [B, km, M+1]
+        gram = jnp.take_along_axis(rows_g, gone[:, None, :], axis=2)
+        removed = Removed(rows_g, gram, gone, bu, f.tol[group], rel)
+        d = jnp.maximum(d - removed.explained.astype(d.dtype), 0.0)
+        dof = dof - removed.rank
     if f.Q is not None:
-        if g_count <= _DENSE_GROUPS:
-            proj = jnp.einsum("gmkp,bp->bgmk", f.Q, u)
-            proj = jnp.take_along_axis(proj, group[:, None, None, None], axis=1)[:, 0]
-        else:
-            proj = jnp.einsum("bmkp,bp->bmk", f.Q[group], u)
-        dm = jnp.maximum(d[:, None] - jnp.sum(proj**2, axis=-1), 0.0)
-        dofm = dof[:, None] - f.rank[group]
-        thr = table[jnp.clip(dofm - 1, 0, table.shape[0] - 1), 0]
-        return {"consistent": ~((dofm >= 1) & ~(dm <= thr)), "masked": dm, "masked_dof": dofm}
-    if g_count <= _DENSE_GROUPS:
-        omega = jnp.take_along_axis(
-            jnp.einsum("gpm,bp->bgm", f.T, u), group[:, None, None], axis=1
-        )[:, 0]
-    else:
-        omega = jnp.einsum("bpm,bp->bm", f.T[group], u)
-    st = rho[None, :] ** 2 * jnp.maximum(s, 0.0)  # a missing row (s < 0) has no weight
+        proj = _by_group("mkp,p->mk", f.Q, group, u)
+        if removed is None:
+            dm = jnp.maximum(d[:, None] - jnp.sum(proj**2, axis=-1), 0.0)
+            rank = f.rank[group]
+        else:  # Q's rows are orthonormal: their Gram matrix is diag(qkeep)
+            k = f.qkeep.shape[-1]
+            gram = f.qkeep[group][..., None] * jnp.eye(k, dtype=f.qkeep.dtype)[None, None]
+            cross = jnp.moveaxis(f.h[group[:, None], :, :, gone], 1, -1)  # [B, n, k, km]
+            floor = (1e3 * jnp.finfo(u.dtype).eps) ** 2
+            off, rank = removed.under(gram, cross, proj, floor, rel)
+            dm = jnp.maximum(d[:, None] - off.astype(d.dtype), 0.0)
+        return _consistency(dm, dof[:, None] - rank, table)
+    omega = _by_group("pm,p->m", f.T, group, u)
+    lev, tol = f.leverage[group], f.tol[group]
+    st = rho[None, :] ** 2 * s
+    out = _detection(d, dof, omega, lev, tol, rt, st, x0, gam, pinv, removed, table)
+    if reweigh is not None:
+        out["reweighed"] = _reweigh(out["estimate"], x0, *reweigh)
+    return out
+
+
+def _consistency(dm, dofm, table) -> dict:
+    thr = table[jnp.clip(dofm - 1, 0, table.shape[0] - 1), 0]
+    return {"consistent": ~((dofm >= 1) & ~(dm <= thr)), "masked": dm, "masked_dof": dofm}
+
+
+def _detection(d, dof, omega, lev, tol, rt, st, x0, gam, pinv, removed, table) -> dict:
+    """Detection arrays from the parity residual ω = Bw u [B, M] and leverages [B, M]."""
+    st = jnp.maximum(st, 0.0)
+    if removed is not None:
+        omega, lev = removed.omega(omega), removed.leverage(lev)
     explained = rt - st * omega
-    if f.pinv is None:
-        x = x0 - gam[None, :] * (explained @ pinv.T)
-    else:
-        x = x0 - gam[None, :] * jnp.einsum("bm,bnm->bn", explained, f.pinv[group])
-    lev, tol = f.leverage[group], f.tol[group][:, None]
-    safe = (st > 0) & (lev > tol)
+    step = explained @ pinv.T
+    if removed is not None:
+        # The fitted faults of the missing rows make the rest consistent (in J's range).
+        pp = jnp.concatenate([pinv, jnp.zeros((pinv.shape[0], 1), pinv.dtype)], axis=1)
+        faults = removed.f.astype(explained.dtype)
+        step = step - jnp.einsum("bj,bjn->bn", faults, pp.T[removed.gone])
+    x = x0 - gam[None, :] * step
+    safe = (st > 0) & (lev > tol[:, None])
     resid = jnp.where(safe, omega / jnp.sqrt(jnp.where(safe, lev, 1.0)), 0.0)
     thr = table[jnp.clip(dof - 1, 0, table.shape[0] - 1), 0]
     return {
@@ -237,7 +267,7 @@ def _apply(f: _Factor, group, basis, r, s, x0, table, reweigh=None):
         "threshold": thr,
         "estimate": x,
         "residual": resid,
-    } | ({} if reweigh is None else {"reweighed": _reweigh(x, x0, *reweigh)})
+    }
 
 
 def _reweigh(x, x0, model, asm, readings, params, observable):
@@ -265,12 +295,14 @@ def _linearize(model, asm, readings, params):
 
     def trial(z, p):
         m = _trial_system(asm, model.sensor_sigma, p)
+        # The update from x0 is exact for a constant Jacobian, so any finite x0 will do:
+        # a node a missing reading leaves without a guess starts at 0, and the relations
+        # that read it keep their rows. A row still undefined (a missing reading) is
+        # removed from the trial's system.
         x0 = _initial(m, sys, z)
+        x0 = jnp.where(jnp.isfinite(x0), x0, 0.0)
         r, s, _ = _rows(m, sys, x0, z)
-        # A row undefined here (a missing reading, or a relation of a node a missing
-        # reading leaves without a guess) carries no weight, as in the general path; the
-        # update from x0 is exact for a constant Jacobian, so any finite x0 will do.
-        return jnp.where(jnp.isfinite(x0), x0, 0.0), r, s
+        return x0, r, s
 
     return jax.vmap(trial)(readings, params)
 
