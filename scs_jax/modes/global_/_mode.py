@@ -59,10 +59,12 @@ __all__ = ["GlobalParity", "System", "system"]
 
 
 def _removed_rows(sys: System, masks: np.ndarray) -> np.ndarray:
-    """[n_masks, k_max] rows each mask removes, padded with n_rows."""
+    """[n, k] rows each mask removes, padded with n_rows; n and k rounded up (powers of
+    two) so that candidate lists of nearby lengths share one compiled kernel (the extra
+    masks remove nothing, and their columns are dropped)."""
     rows = [np.flatnonzero(mask[sys.row_object]) for mask in masks]
-    k = max(1, max(len(r) for r in rows))
-    out = np.full((len(rows), k), sys.n_rows, dtype=np.int32)
+    k = padded_size(max(1, max(len(r) for r in rows)))
+    out = np.full((padded_size(len(rows)), k), sys.n_rows, dtype=np.int32)
     for i, r in enumerate(rows):
         out[i, : len(r)] = r
     return out
@@ -211,6 +213,11 @@ class GlobalParity(AbstractMode):
             ok = self._blocks(_general_kernel, todo, (*static, deletion), *args, general=True)
             if not ok.all():  # exact-only redundancies: each suspension re-solved
                 self._blocks(_general_kernel, todo[~ok], (*static, False), *args, general=True)
+        if masks is not None:  # the padding masks' columns
+            out = {
+                k: v[:, : len(masks)] if k.startswith(("consistent", "masked")) else v
+                for k, v in out.items()
+            }
         routed = np.zeros(n, bool)
         routed[np.setdiff1d(np.arange(n), todo)] = True
         return out, _Carry(prep, routed, lin)
