@@ -135,12 +135,17 @@ def _general(model, asm, sys, z, params, iterations, eps, rows, relinearize=0, d
     unsuspended fit (0: none)."""
     m = _trial_system(asm, model.sensor_sigma, params)
     x = _initial(m, sys, z)
-    for step in range(iterations + 1):
+
+    def step(_, x):
         r, s, mag = _rows(m, sys, x, z)
-        J = _jacobian(m, sys, x, z)
-        fit = _fit_general(J, r, s, mag, x, eps)
-        if step < iterations:
-            x = jnp.where(jnp.isfinite(fit.x), fit.x, x)
+        fit = _fit_general(_jacobian(m, sys, x, z), r, s, mag, x, eps)
+        return jnp.where(jnp.isfinite(fit.x), fit.x, x)
+
+    # A loop, not unrolled: the kernel compiles one step whatever `iterations`.
+    x = jax.lax.fori_loop(0, iterations, step, x)
+    r, s, mag = _rows(m, sys, x, z)
+    J = _jacobian(m, sys, x, z)
+    fit = _fit_general(J, r, s, mag, x, eps)
     if rows is None:
         return fit, None
     if deletion:
