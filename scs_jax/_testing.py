@@ -10,6 +10,7 @@ from .apps.spacecraft import maneuver, simulator
 from .diagnosis import _inputs as inputs
 from .low_level import _redundant as low_level
 from .model import _components as components
+from .modes.global_ import _reduced as global_reduced
 from .modes.global_ import _rows as global_rows
 from .modes.global_ import _shared as global_shared
 from .modes.one_pass import _family_calls as family_calls
@@ -31,6 +32,7 @@ __all__ = [
     "components",
     "family_calls",
     "fig20",
+    "global_reduced",
     "global_rows",
     "global_shared",
     "inputs",

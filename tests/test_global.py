@@ -487,3 +487,53 @@ def test_missing_readings_and_trials_with_their_own_variances_match_the_general_
     d_b, dof_b = general.statistics(model, z, masks)
     np.testing.assert_array_equal(dof_a, dof_b)
     np.testing.assert_allclose(d_a, d_b, rtol=1e-4, atol=1e-8)
+
+
+def test_eliminating_exact_intermediate_nodes_changes_no_number():
+    """GlobalParity(eliminate=True) solves the nodes written by one exact relation
+    instead of fitting them (a chain of two, one read by a second relation): the same
+    statistic, dof, estimate, residuals and every suspension's (D, dof) as the whole
+    system, on a nonlinear model with a missing reading."""
+    from scs_jax.model import Function
+
+    comps = [
+        Function("sq", "u", "y", lambda u: u**2),  # exact: y is eliminated
+        Function("sn", "y", "w", lambda y: jnp.sin(y) + y),  # exact, reads y
+        Function("gain", "u", "v", lambda u: 3.0 * u, q=0.01),  # noisy: v stays
+    ]
+    sensors = [
+        Sensor("su1", "u", 0.05),
+        Sensor("su2", "u", 0.05),
+        Sensor("sy", "y", 0.1),
+        Sensor("sw", "w", 0.1),
+        Sensor("sv", "v", 0.2),
+    ]
+    model = Model(comps, sensors).build()
+    from scs_jax._testing import global_reduced
+    from scs_jax.modes.global_ import system
+
+    sys = system(model)
+    s_ref = np.array([0.0, 0.0, 0.01] + [1.0] * len(sensors))
+    elim = global_reduced.elimination(sys.constraints, sys.n_rows, model.n_nodes, s_ref)
+    assert [model.node_names[t] for t in elim.targets] == ["y", "w"]
+    rng = np.random.default_rng(4)
+    u = 1.0 + 0.2 * rng.standard_normal(6)
+    z = np.stack([u, u, u**2, np.sin(u**2) + u**2, 3 * u], axis=1)
+    z = z + rng.standard_normal(z.shape) * np.array([0.05, 0.05, 0.1, 0.1, 0.2])
+    z[1, 2] += 1.0  # a fault on sy
+    z[2, 3] = np.nan  # a missing reading
+    from scs_jax.suspensions import candidate_masks
+
+    masks = candidate_masks(model, "pairs")[1]
+    whole, reduced = GlobalParity(iterations=8), GlobalParity(iterations=8, eliminate=True)
+    a = scs.diagnose(model, z, pfa=0.05, mode=whole)
+    b = scs.diagnose(model, z, pfa=0.05, mode=reduced)
+    np.testing.assert_array_equal(np.asarray(a.nodes.dof), np.asarray(b.nodes.dof))
+    np.testing.assert_allclose(a.nodes.statistic, b.nodes.statistic, rtol=1e-9)
+    np.testing.assert_allclose(a.estimate, b.estimate, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(a.residual, b.residual, rtol=1e-7, atol=1e-9)
+    np.testing.assert_array_equal(np.asarray(a.suspects), np.asarray(b.suspects))
+    d_a, dof_a = whole.statistics(model, z, masks)
+    d_b, dof_b = reduced.statistics(model, z, masks)
+    np.testing.assert_array_equal(dof_a, dof_b)
+    np.testing.assert_allclose(d_a, d_b, rtol=1e-8, atol=1e-10)

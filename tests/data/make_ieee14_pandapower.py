@@ -87,12 +87,16 @@ def main() -> None:
             return [names[j] for j in range(len(meas)) if j not in kept]
         out = se.estimate()
         r = np.ravel(np.asarray(se.solver.r))
-        R_inv = np.asarray(se.solver.R_inv.toarray() if hasattr(se.solver.R_inv, "toarray") else se.solver.R_inv)
+        R_inv = np.asarray(
+            se.solver.R_inv.toarray() if hasattr(se.solver.R_inv, "toarray") else se.solver.R_inv
+        )
         R_inv = np.diag(R_inv) if R_inv.ndim == 1 else R_inv
         J = float(r @ R_inv @ r)
         R = np.linalg.inv(R_inv)
         H = np.asarray(se.solver.H.toarray() if hasattr(se.solver.H, "toarray") else se.solver.H)
-        Gm = np.asarray(se.solver.Gm.toarray() if hasattr(se.solver.Gm, "toarray") else se.solver.Gm)
+        Gm = np.asarray(
+            se.solver.Gm.toarray() if hasattr(se.solver.Gm, "toarray") else se.solver.Gm
+        )
         omega = np.diag(R - H @ np.linalg.inv(Gm) @ H.T)
         rn = np.abs(r) / np.sqrt(np.abs(omega))
         worst = names[int(se.solver.pp_meas_indices[int(np.argmax(rn))])]

@@ -9,9 +9,11 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from ...model import cast
+from ._reduced import deleted, full_step, reduce
 from ._rows import _initial, _jacobian, _rows, _system
 from ._rows import trial as _trial_system
 
@@ -28,6 +30,7 @@ class _Fit(NamedTuple):
     x: Array  # [N] estimate
     residual: Array  # [M] normalized residuals
     exact_only: Array  # parity directions without noise (the deletion formula needs 0)
+    rho: Array  # [M] row scales (u = bwᵀ (rho r))
 
 
 def _stats(fit: _Fit, table: Array):
@@ -104,7 +107,7 @@ def _fit_general(J, r, s, mag, x, eps) -> _Fit:
     # Parity directions of the valid rows (a missing reading's row is a trivial one, in
     # no noisy direction and in none of D) less the noisy ones: those only exact rows see.
     exact_only = jnp.sum(valid).astype(jnp.int32) - jnp.sum(in_range).astype(jnp.int32) - dof
-    return _Fit(u, bw, dof, conflict, x_hat, resid, exact_only)
+    return _Fit(u, bw, dof, conflict, x_hat, resid, exact_only, rho)
 
 
 def _deleted(fit: _Fit, rows: Array, eps) -> tuple[Array, Array]:
@@ -126,15 +129,20 @@ def _deleted(fit: _Fit, rows: Array, eps) -> tuple[Array, Array]:
     return jax.vmap(one)(rows)
 
 
-def _general(model, asm, sys, z, params, iterations, eps, rows, relinearize=0, deletion=False):
+def _general(
+    model, asm, sys, z, params, iterations, eps, rows, relinearize=0, deletion=False, elim=None
+):
     """Gauss–Newton to the unsuspended fit; under each mask of `rows` [n_masks, k]:
     `deletion`, the deletion formula from that fit (`_deleted`: no factorization per
     mask); otherwise the fit again at that linearization with the mask's rows removed
     (masks as row weights: exact whatever the exact rows, missing readings and
     exact-only redundancies), after `relinearize` Gauss–Newton steps of its own from the
-    unsuspended fit (0: none)."""
+    unsuspended fit (0: none). `elim`: exact intermediate nodes eliminated (`_reduced`;
+    detection and the deletion formula), the fit returned in full rows and nodes."""
     m = _trial_system(asm, model.sensor_sigma, params)
     x = _initial(m, sys, z)
+    if elim is not None and (rows is None or deletion):
+        return _general_reduced(m, sys, z, x, iterations, eps, rows, elim)
 
     def step(_, x):
         r, s, mag = _rows(m, sys, x, z)
@@ -164,6 +172,31 @@ def _general(model, asm, sys, z, params, iterations, eps, rows, relinearize=0, d
     return fit, jax.vmap(under)(rows)
 
 
+def _general_reduced(m, sys, z, x, iterations, eps, rows, elim):
+    """`_general` on the reduced system (`_reduced`): (fit in full rows and nodes,
+    (D, dof) per mask or None)."""
+    K, R, T = (np.asarray(a, np.int64) for a in (elim.keep, elim.rest, elim.targets))
+
+    def fit_at(x):
+        r, s, mag = _rows(m, sys, x, z)
+        red = reduce(_jacobian(m, sys, x, z), r, elim)
+        fit = _fit_general(red.J, red.r, s[R], mag[R], x[K], eps)
+        dx = jnp.where(jnp.isfinite(fit.x), fit.x - x[K], 0.0)
+        return fit, red, full_step(x, dx, red, elim)
+
+    x = jax.lax.fori_loop(0, iterations, lambda _, x: fit_at(x)[2], x)
+    fit, red, x_new = fit_at(x)
+    # An eliminated node is observable where every kept node it moves with is.
+    seen = jnp.isfinite(fit.x)
+    seen_t = jnp.all(seen[None, :] | (red.A == 0), axis=1)
+    observable = jnp.zeros(x.shape, bool).at[K].set(seen).at[T].set(seen_t)
+    resid = jnp.zeros((sys.n_rows,), x.dtype).at[R].set(fit.residual)
+    full = fit._replace(x=jnp.where(observable, x_new, jnp.nan), residual=resid)
+    if rows is None:
+        return full, None
+    return full, deleted(fit, fit.rho, red, jnp.asarray(elim.column)[rows], eps)
+
+
 def _outputs(fit: _Fit, masked, table):
     """Detection arrays, or consistency under each mask; `masked` is a `_Fit` per mask
     (re-solved) or their (D, dof) by the deletion formula, whose trials are "ok" only
@@ -191,13 +224,13 @@ def _outputs(fit: _Fit, masked, table):
 
 @eqx.filter_jit
 def _general_kernel(
-    model, asm, iterations, relinearize, eps, deletion, readings, params, rows, table
+    model, asm, iterations, relinearize, eps, deletion, elim, readings, params, rows, table
 ):
     model, params = cast(model, readings.dtype), cast(params, readings.dtype)
     sys = _system(model)
 
     def trial(z, p):
-        fits = _general(model, asm, sys, z, p, iterations, eps, rows, relinearize, deletion)
+        fits = _general(model, asm, sys, z, p, iterations, eps, rows, relinearize, deletion, elim)
         return _outputs(*fits, table)
 
     return jax.vmap(trial)(readings, params)

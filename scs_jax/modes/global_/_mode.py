@@ -48,6 +48,7 @@ from ...consistency import ChiSquare
 from .._base import AbstractMode, Detection, NodeStats
 from .._blocks import blocks, padded_size
 from ._general import _general_kernel
+from ._reduced import elimination
 from ._rows import System, _system, _varies, assembly, param_fields, system
 from ._shared import _store
 from ._shared import fast as _fast
@@ -89,6 +90,14 @@ class GlobalParity(AbstractMode):
         (masks as row weights), the reference the formula is checked against. Trials
         with an exact-only redundancy (two exact readings of one node) are always
         solved per suspension: the formula does not see those directions.
+    eliminate: False (default): the general path fits the whole system. True: exact
+        intermediate nodes (a node written by one exact relation, e.g. a grid's P and Q
+        nodes) are solved for, not fitted: the same estimate, statistic and dof from a
+        smaller system, every suspension by the deletion formula along its fault
+        directions (about 5x faster per trial on the IEEE 14-bus grid). Experimental:
+        on a multi-core CPU its compiled kernel has been seen to stall (XLA's threads
+        waiting on each other) for some batches of the 14-bus grid at 16 trials and
+        more; XLA_FLAGS="--xla_cpu_multi_thread_eigen=false" avoids it.
     relinearize: False (default): every suspension is solved at the unsuspended
         linearization (first order on a nonlinear model; a fault's own second-order
         residual stays in the suspended fit). True: each suspension runs its own
@@ -103,6 +112,7 @@ class GlobalParity(AbstractMode):
     solver: str = eqx.field(static=True, default="auto")
     relinearize: bool = eqx.field(static=True, default=False)
     deletion: bool = eqx.field(static=True, default=True)
+    eliminate: bool = eqx.field(static=True, default=False)
     name: ClassVar[str] = "global"
 
     def __check_init__(self):
@@ -113,6 +123,10 @@ class GlobalParity(AbstractMode):
         if self.solver not in ("auto", "per_trial"):
             raise ValueError(
                 f"GlobalParity: solver must be 'auto' or 'per_trial'; got {self.solver!r}."
+            )
+        if not isinstance(self.eliminate, bool):
+            raise ValueError(
+                f"GlobalParity: eliminate must be True or False; got {self.eliminate!r}."
             )
         if not isinstance(self.deletion, bool):
             raise ValueError(
@@ -168,12 +182,15 @@ class GlobalParity(AbstractMode):
             )
         linear = not _varies(model, fields, "jacobian")
         fast = linear and basis.exact_only == 0 and self.solver == "auto"
-        return sys, basis, fast, finite, eps, fields, asm
+        elim = None
+        if self.eliminate and not fast and not _varies(model, fields, "variance"):
+            elim = elimination(sys.constraints, sys.n_rows, model.n_nodes, s)
+        return sys, basis, fast, finite, eps, fields, asm, elim
 
     def _run(self, model, readings, params, masks, table, place, carry=None):
         """Detection arrays (masks None) or {"consistent": [B, n_masks]}, and the carry."""
         prep = self._prepare(model, readings, params) if carry is None else carry.prep
-        sys, basis, fast, finite, eps, fields, asm = prep
+        sys, basis, fast, finite, eps, fields, asm, elim = prep
         if carry is not None:
             finite = carry.fast
         n = readings.shape[0]
@@ -210,9 +227,11 @@ class GlobalParity(AbstractMode):
             todo = np.sort(todo)
             static = (model, asm, its, relin, eps)
             args = (readings, params, rows, table, place, out)
-            ok = self._blocks(_general_kernel, todo, (*static, deletion), *args, general=True)
+            ok = self._blocks(_general_kernel, todo, (*static, deletion, elim), *args, general=True)
             if not ok.all():  # exact-only redundancies: each suspension re-solved
-                self._blocks(_general_kernel, todo[~ok], (*static, False), *args, general=True)
+                self._blocks(
+                    _general_kernel, todo[~ok], (*static, False, None), *args, general=True
+                )
         if masks is not None:  # the padding masks' columns
             out = {
                 k: v[:, : len(masks)] if k.startswith(("consistent", "masked")) else v
@@ -258,7 +277,12 @@ class GlobalParity(AbstractMode):
         mode = self
         if chunk is not None:
             mode = GlobalParity(
-                self.iterations, int(chunk), self.solver, self.relinearize, self.deletion
+                self.iterations,
+                int(chunk),
+                self.solver,
+                self.relinearize,
+                self.deletion,
+                self.eliminate,
             )
         out, _ = mode._run(model, readings, params, masks, table, place, carry)
         return out["consistent"]
