@@ -1,15 +1,15 @@
-"""The global mode off its shared path: trials with a missing reading, in one run.
+"""The global mode with missing readings: 0 %, 10 % and 50 % of trials missing one, in one run.
 
     .venv/bin/python benchmarks/global_general.py [--trials 2048] [--out FILE]
 
 The spacecraft in the global mode, `--trials` faulty float32 trials (as
 benchmarks/throughput.py makes them: accelerometer bias, thruster stuck off, GPS group
 bias, command bias), every single suspension and group, with 0 %, 10 % and 50 % of the
-trials missing one reading (NaN, at a random sensor). Trials with a missing reading
-leave the shared factorization: each is factored on its own, and every suspension
-follows by the deletion formula (the default); `deletion=False` re-solves every
-suspension instead (the way the general path ran before the deletion formula), for
-comparison in the same run. Each case runs in a fresh process with the persistent
+trials missing one reading (NaN, at a random sensor). A missing reading's row is
+removed in the kernel by the deletion formula from its group's factorization; trials
+whose variances no other trial shares factor in the kernel. `deletion=False` re-solves
+every suspension of a trial that takes the general path instead, for comparison in
+the same run. Each case runs in a fresh process with the persistent
 compilation cache off: first call (compile included) and the best of `--repeat` warm
 calls, diagnoses per second, peak RSS. Prints JSON (one object, a row per case).
 """

@@ -29,7 +29,7 @@ P_R the projector on the row space of Bw[R] (k × dof, k small). Nodes left
 unobservable by a suspension need no special case. Linear models (J independent of
 x and of the call's per-trial parameters, decided from the jaxpr) factor V once per
 call on the host in float64, and each trial costs a Cholesky of the small C; a missing
-reading is a row without weight there (each pattern of missing rows its own group).
+reading's row is removed in the kernel by the deletion formula (`_missing`).
 Other models take the general per-trial path: one SVD of the scaled Jacobian per trial,
 every candidate by the same deletion formula from it; exact-only redundancies (two exact
 sensors of one node) are re-solved per candidate.
@@ -80,8 +80,9 @@ class GlobalParity(AbstractMode):
     chunk: trials per kernel call (fixed shapes; compiled once per size).
     solver: "auto" (default): for a Jacobian that does not change between trials
         (linear models), one host factorization per call and every suspension by the
-        deletion formula (rank-k downdates), missing readings as rows without weight
-        (trials grouped by their variances and missing rows); nonlinear models per
+        deletion formula (rank-k downdates), missing readings removed by the same formula
+        (trials grouped by their variances; a trial with variances of its own factors
+        in the kernel); nonlinear models per
         trial. "per_trial": every trial its own factorization (the general path, for
         cross-checks and timing).
     deletion: True (default): a trial factored on its own gets every suspension by the
