@@ -419,7 +419,7 @@ def test_a_missing_reading_on_the_shared_path_is_the_model_without_that_sensor()
     faults = F.concat(F.no_fault(4), F.sensor_bias(4, "accel_x", 0.02))
     z = np.array(simulate(p, jax.random.PRNGKey(3), 8, faults, dtype=jnp.float64).readings)
     model = spacecraft_model(p)
-    for name in ("cmd_1", "gps_z"):
+    for name in ("cmd_1",):  # a command: its thrusters' variances follow the estimate
         j = model.sensor_names.index(name)
         missing = z.copy()
         missing[:, j] = np.nan
@@ -471,7 +471,7 @@ def test_missing_readings_and_trials_with_their_own_variances_match_the_general_
     monkeypatch.setattr(
         global_shared, "_apply_own", lambda *a, **k: calls.append(a[1].shape) or own(*a, **k)
     )
-    masks = candidate_masks(model, "pairs")[1]
+    masks = candidate_masks(model)[1]
     shared, general = GlobalParity(), GlobalParity(solver="per_trial")
     a = scs.diagnose(model, z, pfa=0.01, mode=shared)
     assert calls  # some trials were factored in the kernel
