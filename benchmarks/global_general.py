@@ -1,6 +1,6 @@
 """The global mode with missing readings: 0 %, 10 % and 50 % of trials missing one, in one run.
 
-    .venv/bin/python benchmarks/global_general.py [--trials 2048] [--out FILE]
+    .venv/bin/python benchmarks/global_general.py [--trials 2048] [--grid [N ...]] [--out FILE]
 
 The spacecraft in the global mode, `--trials` faulty float32 trials (as
 benchmarks/throughput.py makes them: accelerometer bias, thruster stuck off, GPS group
@@ -11,7 +11,10 @@ whose variances no other trial shares factor in the kernel. `deletion=False` re-
 every suspension of a trial that takes the general path instead, for comparison in
 the same run. Each case runs in a fresh process with the persistent
 compilation cache off: first call (compile included) and the best of `--repeat` warm
-calls, diagnoses per second, peak RSS. Prints JSON (one object, a row per case).
+calls, diagnoses per second, peak RSS. `--grid`: also the IEEE 14-bus AC grid
+(`scs_jax.examples.ac_grid`, 82 readings, every single suspension; noisy draws, a gross
+error in every other one) at the given batch sizes, the whole system and
+`eliminate=True`. Prints JSON (one object, a row per case).
 """
 
 from __future__ import annotations
@@ -66,11 +69,63 @@ print(json.dumps({{
 """
 
 
+_GRID = r"""
+import json, resource, sys, time
+import jax
+jax.config.update("jax_enable_compilation_cache", False)
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+import scs_jax as scs
+from scs_jax import GlobalParity
+from scs_jax.examples.ac_grid import Branch, Grid, ac_grid_model
+
+d = json.load(open({data!r}))
+grid = Grid(d["n_buses"], [Branch(*b) for b in d["branches"]],
+            [complex(g, b) for g, b in d["shunt"]], d["slack"])
+model = ac_grid_model(grid, [tuple(m) for m in d["measurements"]])
+truth = np.array(d["truth"])
+sig = np.array([m[2] for m in d["measurements"]])
+rng = np.random.default_rng(1)
+z = truth + sig * rng.standard_normal(({trials}, truth.size))
+z[::2, rng.integers(0, truth.size, ({trials} + 1) // 2)] += 20 * sig[0]
+mode = GlobalParity(iterations=5, eliminate={eliminate})
+
+def call():
+    out = scs.diagnose(model, z, pfa=0.01, mode=mode)
+    jax.block_until_ready(out.suspects)
+    return out
+
+t0 = time.perf_counter()
+out = call()
+first = time.perf_counter() - t0
+best = float("inf")
+for _ in range({repeat}):
+    t0 = time.perf_counter()
+    call()
+    best = min(best, time.perf_counter() - t0)
+print(json.dumps({{
+    "model": "ieee14", "eliminate": {eliminate}, "trials": {trials},
+    "candidates": len(out.candidate_names), "detected": int(np.asarray(out.detected).sum()),
+    "first_call_s": round(first, 3), "warm_s": round(best, 5),
+    "diagnoses_per_s": round({trials} / best, 1),
+    "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+}}))
+"""
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--trials", type=int, default=2048)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--out", default=None, help="write the JSON here too")
+    ap.add_argument(
+        "--grid",
+        type=int,
+        nargs="*",
+        default=None,
+        help="also the IEEE 14-bus AC grid (tests/data), every single suspension, at these "
+        "batch sizes (default 1 and 64), the whole system and eliminate=True",
+    )
     args = ap.parse_args(argv)
     here = str(Path(__file__).resolve().parent)
     cases = [(0.0, True), (0.1, True), (0.5, True), (0.1, False)]
@@ -87,6 +142,15 @@ def main(argv=None) -> dict:
     base = rows[0]["diagnoses_per_s"]
     for row in rows:
         row["rate_vs_complete"] = round(row["diagnoses_per_s"] / base, 3)
+    data = str(Path(here).parent / "tests" / "data" / "ieee14_pandapower.json")
+    for trials in [] if args.grid is None else (args.grid or [1, 64]):
+        for eliminate in (False, True):
+            code = _GRID.format(data=data, trials=trials, eliminate=eliminate, repeat=args.repeat)
+            done = subprocess.run(
+                [sys.executable, "-c", code], capture_output=True, text=True, check=True
+            )
+            rows.append(json.loads(done.stdout.strip().splitlines()[-1]))
+            print(json.dumps(rows[-1]), file=sys.stderr)
     result = {
         "command": "benchmarks/global_general.py " + " ".join(argv or sys.argv[1:]),
         "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}",
