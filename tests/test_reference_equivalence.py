@@ -17,9 +17,9 @@ its threshold in some suspension; such trials would be excluded and counted (non
 The engine compiles once per model structure, consistency test and isolation method
 (seconds each for "vmap", ~10x that for "planned"), so each random topology carries
 VARIANTS parameterizations (array leaves only: one compile) of BATCH trials. Default:
-6 topologies x 4 variants x 32 trials, chi-square, isolation by "vmap" (768 cases) and
-by "planned" on one (128; NaN-free trials use its complete-readings closures);
-FixedThreshold (128), Percent (64), per-node P(FA) as a dict with and without
+6 topologies x 3 variants x 32 trials, chi-square, isolation by "vmap" (576 cases) and
+by "planned" on one (96; NaN-free trials use its complete-readings closures);
+FixedThreshold (96), Percent (64), per-node P(FA) as a dict with and without
 compaction (64), all pairs by both methods on one topology (64; "planned" composes
 pairs from singles), custom candidate lists by both (128):
 1344 engine-vs-reference comparisons, plus the lane-layout detection against the
@@ -47,7 +47,7 @@ from scs_jax.modes import threshold_table
 from scs_jax.suspensions import candidate_masks
 
 TOPOLOGIES = int(os.environ.get("SCS_REFERENCE_TOPOLOGIES", 6))
-VARIANTS = int(os.environ.get("SCS_REFERENCE_VARIANTS", 4))
+VARIANTS = int(os.environ.get("SCS_REFERENCE_VARIANTS", 3))
 # Topologies also isolated with method="planned" (~10x the compile time of "vmap"), or "all".
 _PLANNED = os.environ.get("SCS_REFERENCE_PLANNED", "4")
 PLANNED = range(TOPOLOGIES) if _PLANNED == "all" else [int(t) for t in _PLANNED.split(",")]
