@@ -45,20 +45,7 @@ r[miss, rng.integers(0, r.shape[1], int(miss.sum()))] = np.nan
 model = spacecraft_model(p)
 mode = GlobalParity(deletion={deletion})
 
-def call():
-    out = scs.diagnose(model, r, pfa=0.001, mode=mode)
-    jax.block_until_ready(out.suspects)
-    return out
-
-t0 = time.perf_counter()
-out = call()
-first = time.perf_counter() - t0
-best = float("inf")
-for _ in range({repeat}):
-    t0 = time.perf_counter()
-    call()
-    best = min(best, time.perf_counter() - t0)
-print(json.dumps({{
+{timed}print(json.dumps({{
     "missing": {missing}, "deletion": {deletion}, "trials": r.shape[0],
     "trials_missing": int(miss.sum()), "detected": int(np.asarray(out.detected).sum()),
     "isolated": int(np.asarray(out.isolated).sum()),
@@ -90,8 +77,20 @@ z = truth + sig * rng.standard_normal(({trials}, truth.size))
 z[::2, rng.integers(0, truth.size, ({trials} + 1) // 2)] += 20 * sig[0]
 mode = GlobalParity(iterations=5, eliminate={eliminate})
 
-def call():
-    out = scs.diagnose(model, z, pfa=0.01, mode=mode)
+{timed}print(json.dumps({{
+    "model": "ieee14", "eliminate": {eliminate}, "trials": {trials},
+    "candidates": len(out.candidate_names), "detected": int(np.asarray(out.detected).sum()),
+    "first_call_s": round(first, 3), "warm_s": round(best, 5),
+    "diagnoses_per_s": round({trials} / best, 1),
+    "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+}}))
+"""
+
+
+# Both cases: `call()` diagnoses `{z}` with `mode`; the first call, then the best of
+# `repeat` warm ones.
+_TIMED = """def call():
+    out = scs.diagnose(model, {z}, pfa={pfa}, mode=mode)
     jax.block_until_ready(out.suspects)
     return out
 
@@ -103,13 +102,6 @@ for _ in range({repeat}):
     t0 = time.perf_counter()
     call()
     best = min(best, time.perf_counter() - t0)
-print(json.dumps({{
-    "model": "ieee14", "eliminate": {eliminate}, "trials": {trials},
-    "candidates": len(out.candidate_names), "detected": int(np.asarray(out.detected).sum()),
-    "first_call_s": round(first, 3), "warm_s": round(best, 5),
-    "diagnoses_per_s": round({trials} / best, 1),
-    "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-}}))
 """
 
 
@@ -131,8 +123,9 @@ def main(argv=None) -> dict:
     cases = [(0.0, True), (0.1, True), (0.5, True), (0.1, False)]
     rows = []
     for missing, deletion in cases:
+        timed = _TIMED.format(z="r", pfa=0.001, repeat=args.repeat)
         code = _CASE.format(
-            here=here, trials=args.trials, missing=missing, deletion=deletion, repeat=args.repeat
+            here=here, trials=args.trials, missing=missing, deletion=deletion, timed=timed
         )
         done = subprocess.run(
             [sys.executable, "-c", code], capture_output=True, text=True, check=True
